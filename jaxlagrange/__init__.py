@@ -1,0 +1,21 @@
+"""jaxlagrange: differentiable Lagrangian mechanics in JAX.
+
+Write ``L(q, qdot, t)``; mass matrices, Euler–Lagrange accelerations, multipliers and constraint forces follow by
+autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, differentiable integrators.
+"""
+
+from ._constraints import constraint_forces as constraint_forces, multipliers as multipliers
+from ._dynamics import (
+    accelerations as accelerations,
+    energy as energy,
+    euler_lagrange_residual as euler_lagrange_residual,
+    mass_matrix as mass_matrix,
+    momenta as momenta,
+)
+from ._integrators import AbstractIntegrator as AbstractIntegrator, RK4 as RK4, Variational as Variational
+from ._project import project as project
+from ._simulate import Trajectory as Trajectory, simulate as simulate
+from ._system import System as System
+from ._transforms import compose as compose, point_transform as point_transform
+
+__version__ = "0.1.0"

@@ -1,0 +1,91 @@
+"""Holonomic constraints ``C_α(q, t) = 0`` by Lagrange multipliers.
+
+Sign as in the seed: ``L̃ = L + λ^α C_α``, so ``∂L/∂q − d/dt ∂L/∂q̇ + λ^α ∂C_α/∂q + Q = 0``, i.e.
+``M q̈ = f + Jᵀ λ`` with ``J = ∂C/∂q``. Differentiating ``C`` twice along the motion,
+``C̈ = J q̈ + b = 0`` with ``b = q̇ᵀ C_qq q̇ + 2 C_qt q̇ + C_tt``. Eliminating ``q̈`` gives the Schur complement
+system ``(J M⁻¹ Jᵀ) λ = −(J M⁻¹ f + b)``, solved with the same Cholesky routine as ``M``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from ._dynamics import _t, el_terms
+from ._linalg import cho_solve, cholesky
+from ._system import resolve
+
+
+def constraint_terms(C, q, qdot, t):
+    """``(C, J, Ċ, b)``: the constraint values, ``J = ∂C/∂q``, ``Ċ = J q̇ + ∂C/∂t`` and ``b = C̈ − J q̈``."""
+    t = _t(t, q)
+    one = jnp.ones_like(t)
+    c = C(q, t)
+    J = jax.jacfwd(C, argnums=0)(q, t)
+
+    def cdot(q_, t_):
+        return jax.jvp(C, (q_, t_), (qdot, one))[1]
+
+    cd, b = jax.jvp(cdot, (q, t), (qdot, one))
+    return c, J, cd, b
+
+
+def constrained_accelerations(L, C, forces, q, qdot, t):
+    """``(q̈, λ)`` solving ``M q̈ = f + Jᵀλ``, ``J q̈ + b = 0``."""
+    M, f = el_terms(L, forces, q, qdot, t)
+    _, J, _, b = constraint_terms(C, q, qdot, t)
+    Lc = cholesky(M)
+    a0 = cho_solve(Lc, f)
+    MJt = cho_solve(Lc, J.T)  # (n, m)
+    S = J @ MJt
+    lam = cho_solve(cholesky(0.5 * (S + S.T)), -(J @ a0 + b))
+    return a0 + MJt @ lam, lam
+
+
+def multipliers(L: Callable, constraints: Callable | None = None, forces: Callable | None = None) -> Callable:
+    """``λ(q, q̇, t)``, shape ``(m,)``: the Lagrange multipliers of ``L̃ = L + λ^α C_α``.
+
+    For the plane pendulum in Cartesian coordinates, ``λ = −(m / 2l²)(ẋ² + ẏ² − g y)``.
+    """
+    L, constraints, forces = resolve(L, constraints, forces)
+    if constraints is None:
+        raise ValueError("multipliers needs constraints: pass constraints=C or a System that has them")
+    return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t)[1]
+
+
+def constraint_forces(L: Callable, constraints: Callable | None = None, forces: Callable | None = None) -> Callable:
+    """``F(q, q̇, t) = λ^α ∂C_α/∂q``, shape ``(n,)``: the generalized force that holds the motion on ``C = 0``."""
+    L, constraints, forces = resolve(L, constraints, forces)
+    lam = multipliers(L, constraints, forces)
+
+    def F(q, qdot, t):
+        J = jax.jacfwd(constraints, argnums=0)(q, _t(t, q))
+        return J.T @ lam(q, qdot, t)
+
+    return F
+
+
+def project_state(M_of, C, q, qdot, t, iters: int):
+    """Mass-weighted projection onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0``.
+
+    Positions: ``iters`` Newton steps ``q ← q − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ C(q)``, the smallest correction in the kinetic
+    metric. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ (J q̇ + ∂C/∂t)``.
+    ``M`` is taken once at the incoming state: it only weights the correction, the fixed point is the same.
+    """
+    t = _t(t, q)
+    Lc = cholesky(M_of(q, qdot, t))
+
+    def correct(x, J, r):
+        MJt = cho_solve(Lc, J.T)
+        S = J @ MJt
+        return x - MJt @ cho_solve(cholesky(0.5 * (S + S.T)), r)
+
+    for _ in range(iters):
+        J = jax.jacfwd(C, argnums=0)(q, t)
+        q = correct(q, J, C(q, t))
+    J = jax.jacfwd(C, argnums=0)(q, t)
+    Ct = jax.jacfwd(C, argnums=1)(q, t)
+    qdot = correct(qdot, J, J @ qdot + Ct)
+    return q, qdot

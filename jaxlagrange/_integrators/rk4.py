@@ -1,0 +1,41 @@
+"""Classical fourth-order Runge–Kutta on ``(q, q̇)``, with projection onto the constraint surface."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .base import AbstractIntegrator
+
+
+@dataclasses.dataclass(frozen=True)
+class RK4(AbstractIntegrator):
+    """Classical RK4 on ``q̇ = v``, ``v̇ = q̈(q, v, t)``.
+
+    With constraints, ``q̈`` is the multiplier-constrained acceleration (index reduction), and after every step
+    the state is projected back onto ``C = 0`` and ``J q̇ + ∂C/∂t = 0`` (``project_iters`` mass-weighted Newton
+    steps on the positions, then the exact velocity projection). ``project_iters=0`` turns projection off, and
+    the constraint error then grows as ``O(dt⁴)`` per unit time.
+    """
+
+    project_iters: int = 2
+    order = 4
+
+    def init(self, problem, q, qdot, t):
+        return (q, qdot)
+
+    def step(self, problem, state, t, dt):
+        q, v = state
+        a = problem.accelerations
+        h2 = 0.5 * dt
+        k1q, k1v = v, a(q, v, t)
+        k2q, k2v = v + h2 * k1v, a(q + h2 * k1q, v + h2 * k1v, t + h2)
+        k3q, k3v = v + h2 * k2v, a(q + h2 * k2q, v + h2 * k2v, t + h2)
+        k4q, k4v = v + dt * k3v, a(q + dt * k3q, v + dt * k3v, t + dt)
+        q = q + (dt / 6) * (k1q + 2 * k2q + 2 * k3q + k4q)
+        v = v + (dt / 6) * (k1v + 2 * k2v + 2 * k3v + k4v)
+        if problem.constraints is not None and self.project_iters > 0:
+            q, v = problem.project(q, v, t + dt, self.project_iters)
+        return (q, v)
+
+    def observe(self, problem, state):
+        return state

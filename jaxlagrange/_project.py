@@ -1,0 +1,31 @@
+"""``jl.project``: move a state onto the constraint surface on request."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from ._constraints import project_state
+from ._dynamics import mass_matrix
+from ._system import resolve
+
+
+def project(L: Callable, constraints: Callable | None, q, qdot, t=0.0, *, iters: int = 8):
+    """Project ``(q, q̇)`` onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0``, correcting in the kinetic metric ``M``.
+
+    Returns ``(q, qdot)`` of the same shapes; leading axes are a batch. ``iters`` Newton steps on the positions
+    (quadratic convergence near the surface); the velocity projection is exact.
+    """
+    L, constraints, _ = resolve(L, constraints)
+    if constraints is None:
+        raise ValueError("project needs constraints: pass constraints=C or a System that has them")
+    q = jnp.asarray(q)
+    qdot = jnp.asarray(qdot, dtype=q.dtype)
+    if q.shape != qdot.shape:
+        raise ValueError(f"q and qdot must have the same shape, got {q.shape} and {qdot.shape}")
+    f = lambda a, b: project_state(mass_matrix(L), constraints, a, b, t, iters)  # noqa: E731
+    for _ in range(q.ndim - 1):
+        f = jax.vmap(f)
+    return f(q, qdot)

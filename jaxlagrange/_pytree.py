@@ -1,0 +1,37 @@
+"""Splitting callables into data (array leaves) and structure (everything else).
+
+A Lagrangian may be a pytree (``jax.tree_util.Partial``, a dataclass, an equinox Module, ``jl.System``). Its array
+leaves, and Python floats, are *data*: they are passed to jitted code as arguments, so a new parameter value never
+recompiles. Everything else (functions, ints, strings, the tree structure) is *static* and keys the compile cache.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import numpy as np
+
+
+def _is_data(leaf: Any) -> bool:
+    # Python ints and bools stay static: they are often sizes or switches that shape the computation.
+    return isinstance(leaf, (jax.Array, np.ndarray, np.generic, float, complex)) and not isinstance(leaf, bool)
+
+
+def partition(tree: Any) -> tuple[list, tuple]:
+    """Split ``tree`` into (data leaves, hashable static description)."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    data = [leaf if _is_data(leaf) else None for leaf in leaves]
+    static = tuple(None if _is_data(leaf) else leaf for leaf in leaves)
+    return data, (treedef, static)
+
+
+def combine(data: list, static: tuple) -> Any:
+    treedef, static_leaves = static
+    leaves = [d if s is None else s for d, s in zip(data, static_leaves)]
+    return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+def is_tracer(*xs: Any) -> bool:
+    """True when any leaf of ``xs`` is an abstract tracer (value checks must then be skipped)."""
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
