@@ -13,6 +13,8 @@ from ._dynamics import (
     momenta as momenta,
 )
 from ._integrators import AbstractIntegrator as AbstractIntegrator, RK4 as RK4, Variational as Variational
+from ._io import load_trajectory as load_trajectory, save_trajectory as save_trajectory
+from ._plot import animate as animate, plot_trajectory as plot_trajectory
 from ._project import project as project
 from ._simulate import Trajectory as Trajectory, simulate as simulate
 from ._system import System as System

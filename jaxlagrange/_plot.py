@@ -1,0 +1,282 @@
+"""Pictures of trajectories: a summary figure (``plot_trajectory``) and a GIF animation (``animate``).
+
+Both draw through the system's ``positions(q, t) -> (k, d)`` map (``d`` = 2 or 3) and its ``links``. They build
+``matplotlib.figure.Figure`` objects directly and render them with the Agg canvas, so they work headless and never
+switch the user's pyplot backend. GIFs are written with Pillow (no ffmpeg).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from collections.abc import Callable
+
+import numpy as np
+
+from ._diagnostics import conservation, energies, point_positions, relative_energy_error
+from ._system import System
+
+_BATCH_STYLE = dict(lw=0.8, alpha=0.55)
+
+
+def _atomic_write(path, write: Callable[[io.BufferedWriter], None]) -> None:
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _flat_batch(traj, max_curves: int):
+    """The trajectory with its batch axes flattened to one, keeping the first ``max_curves`` elements."""
+    q, qdot = np.asarray(traj.q), np.asarray(traj.qdot)
+    S, n = q.shape[-2:]
+    q, qdot = q.reshape(-1, S, n)[:max_curves], qdot.reshape(-1, S, n)[:max_curves]
+    return type(traj)(np.asarray(traj.t), q, qdot, None)
+
+
+def _coord_names(system, n: int) -> list[str]:
+    coords = tuple(getattr(system, "coords", ()) or ())
+    return list(coords) if len(coords) == n else [f"q{i + 1}" for i in range(n)]
+
+
+def _positions(system):
+    return system.positions if isinstance(system, System) else None
+
+
+def _points(system, traj) -> np.ndarray:
+    """``(B, S, k, d)`` Cartesian points of a flattened trajectory."""
+    P = point_positions(system.positions, traj)
+    if P.ndim != 4 or P.shape[-1] not in (2, 3):
+        raise ValueError(f"positions(q, t) must return shape (k, 2) or (k, 3), got {P.shape[2:]}")
+    return P
+
+
+def _uses_origin(links) -> bool:
+    return any(-1 in pair for pair in links)
+
+
+def _link_xyz(frame: np.ndarray, link) -> np.ndarray:
+    """``(2, d)`` end points of a rod; index ``-1`` is the fixed origin."""
+    origin = np.zeros(frame.shape[-1])
+    return np.stack([origin if i == -1 else frame[i] for i in link])
+
+
+def _limits(P: np.ndarray, with_origin: bool, margin: float = 0.08):
+    """A cube (square in 2-D) containing every drawn point, so distances look true."""
+    pts = P.reshape(-1, P.shape[-1])
+    pts = pts[np.all(np.isfinite(pts), axis=-1)]
+    if with_origin or pts.size == 0:
+        pts = np.concatenate([pts, np.zeros((1, P.shape[-1]))])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    center, half = 0.5 * (lo + hi), 0.5 * np.max(hi - lo)
+    half = (half if half > 0 else 1.0) * (1 + margin)
+    return [(c - half, c + half) for c in center]
+
+
+def _set_limits(ax, lims) -> None:
+    ax.set_xlim(*lims[0])
+    ax.set_ylim(*lims[1])
+    if len(lims) == 3:
+        ax.set_zlim(*lims[2])
+        ax.set_box_aspect((1, 1, 1))
+    else:
+        ax.set_aspect("equal", adjustable="box")
+
+
+def _label_axes(ax, d: int) -> None:
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    if d == 3:
+        ax.set_zlabel("z")
+
+
+def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str | None = None, dpi: int = 110):
+    """A summary figure of ``traj``; saved to ``path`` (PNG, or any format matplotlib knows) when given.
+
+    Panels: the generalized coordinates ``q_i(t)``; the energy function ``h = q̇·∂L/∂q̇ − L`` as the relative
+    error ``(h − h0)/|h0|`` when the system conserves it (``∂L/∂t = 0``, no forces, ``∂C/∂t = 0``), else ``h(t)``
+    itself; and, when ``system`` is a ``jl.System`` with ``positions``, the Cartesian paths of its points with the
+    final configuration drawn with its ``links``. A batch shows its first ``max_curves`` elements, element 0 bold.
+
+    Returns the ``matplotlib.figure.Figure``.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    flat = _flat_batch(traj, max_curves)
+    t, q = flat.t, flat.q
+    B, S, n = q.shape
+    names = _coord_names(system, n)
+    cons = conservation(system, q[0, 0], flat.qdot[0, 0])
+    E = energies(system, flat)
+    positions = _positions(system)
+
+    fig = Figure(figsize=(12.0, 6.5) if positions is not None else (7.5, 6.5), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    if positions is not None:
+        outer = fig.add_gridspec(1, 2, width_ratios=(1.15, 1.0))
+        left = outer[0, 0].subgridspec(min(n, 4) + 1 if n <= 4 else 2, 1)
+    else:
+        left = fig.add_gridspec(min(n, 4) + 1 if n <= 4 else 2, 1)
+
+    coord_axes = []
+    if n <= 4:
+        for i in range(n):
+            ax = fig.add_subplot(left[i, 0], sharex=coord_axes[0] if coord_axes else None)
+            for b in range(B):
+                ax.plot(t, q[b, :, i], color="C0" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+            ax.set_ylabel(names[i])
+            coord_axes.append(ax)
+    else:
+        ax = fig.add_subplot(left[0, 0])
+        for i in range(n):
+            ax.plot(t, q[0, :, i], label=names[i], color=f"C{i % 10}")
+        ax.set_ylabel("q")
+        ax.legend(fontsize="small", ncol=max(1, n // 6), loc="upper right")
+        coord_axes.append(ax)
+    coord_axes[0].set_title("generalized coordinates" + (f" (batch of {B} shown)" if B > 1 else ""))
+
+    ax_e = fig.add_subplot(left[-1, 0], sharex=coord_axes[0])
+    if cons.energy:
+        err, relative = relative_energy_error(E)
+        for b in range(B):
+            ax_e.plot(t, err[b], color="C3" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+        ax_e.set_ylabel("(h − h₀)/|h₀|" if relative else "h − h₀")
+        ax_e.set_title(f"energy error, max {np.max(np.abs(err)):.2e}")
+        ax_e.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+    else:
+        for b in range(B):
+            ax_e.plot(t, E[b], color="C3" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+        ax_e.set_ylabel("h")
+        ax_e.set_title(f"energy function h (not conserved: {cons.why_not})")
+    ax_e.set_xlabel("t")
+    for ax in coord_axes:
+        ax.tick_params(labelbottom=False)
+
+    if positions is not None:
+        P = _points(system, flat)
+        k, d = P.shape[-2:]
+        links = tuple(system.links)
+        ax_p = fig.add_subplot(outer[0, 1], projection="3d" if d == 3 else None)
+        for b in range(1, B):
+            for j in range(k):
+                ax_p.plot(*P[b, :, j].T, color="0.6", lw=0.6, alpha=0.5)
+        for j in range(k):
+            ax_p.plot(*P[0, :, j].T, color=f"C{j % 10}", lw=1.0, label=f"point {j}")
+        final = P[0, -1]
+        for link in links:
+            ax_p.plot(*_link_xyz(final, link).T, color="k", lw=2.0)
+        ax_p.plot(*final.T, "o", color="k", ms=6, ls="none")
+        if _uses_origin(links):
+            ax_p.plot(*np.zeros((1, d)).T, "s", color="k", ms=5, ls="none")
+        _set_limits(ax_p, _limits(P, _uses_origin(links)))
+        _label_axes(ax_p, d)
+        ax_p.set_title("paths of the points (final configuration in black)")
+        if k <= 8:
+            ax_p.legend(fontsize="small", loc="upper right")
+
+    name = getattr(system, "name", "") or "trajectory"
+    fig.suptitle(title if title is not None else f"{name}: t = {t[0]:g} → {t[-1]:g}, {S} saved states")
+    if path is not None:
+        _atomic_write(path, lambda f: fig.savefig(f, format=_format(path), dpi=dpi))
+    return fig
+
+
+def _format(path) -> str:
+    ext = os.path.splitext(os.fspath(path))[1].lstrip(".").lower()
+    return ext or "png"
+
+
+def animate(
+    system,
+    traj,
+    path,
+    *,
+    frames: int = 100,
+    fps: float = 20.0,
+    trail: float = 0.2,
+    max_curves: int = 8,
+    size: float = 4.5,
+    dpi: int = 80,
+) -> int:
+    """Write an animated GIF of ``traj`` to ``path`` through ``system.positions`` and ``system.links``.
+
+    Each frame draws the rods (``links``; ``-1`` is the fixed origin) and the points, with a trail over the last
+    ``trail`` fraction of the run and the whole path faint behind, so pendulums show their rods and masses, orbits
+    their ellipses and a charged particle its helix (3-D systems in an ``mplot3d`` view). At most ``frames`` frames,
+    evenly subsampled from the saved states; a batch overlays its first ``max_curves`` elements.
+
+    Returns the number of frames written.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from PIL import Image
+
+    if not isinstance(system, System) or system.positions is None:
+        raise ValueError("animate needs a jl.System with a positions(q, t) map to draw")
+    if frames < 1:
+        raise ValueError(f"frames must be >= 1, got {frames}")
+    flat = _flat_batch(traj, max_curves)
+    P = _points(system, flat)
+    B, S, k, d = P.shape
+    links = tuple(system.links)
+    t = flat.t
+    idx = np.unique(np.linspace(0, S - 1, min(frames, S)).round().astype(int))
+    trail_len = max(1, int(round(trail * S)))
+
+    fig = Figure(figsize=(size, size), dpi=dpi, layout="constrained")
+    canvas = FigureCanvasAgg(fig)
+    ax = fig.add_subplot(projection="3d" if d == 3 else None)
+    _set_limits(ax, _limits(P, _uses_origin(links)))
+    _label_axes(ax, d)
+    if d == 2:
+        ax.grid(alpha=0.3)
+    for j in range(k):
+        ax.plot(*P[0, :, j].T, color=f"C{j % 10}", lw=0.6, alpha=0.2)
+    if _uses_origin(links):
+        ax.plot(*np.zeros((1, d)).T, "s", color="k", ms=5, ls="none")
+
+    def line(**style):
+        return ax.plot(*np.zeros((d, 0)), **style)[0]
+
+    rods = [[line(color="k" if b == 0 else "0.5", lw=2.0 if b == 0 else 1.2) for _ in links] for b in range(B)]
+    trails = [[line(color=f"C{j % 10}", lw=1.4 if b == 0 else 0.8, alpha=1.0 if b == 0 else 0.5) for j in range(k)]
+              for b in range(B)]
+    masses = [line(marker="o", ls="none", color="k" if b == 0 else "0.45", ms=7 if b == 0 else 5) for b in range(B)]
+    title = ax.set_title("")
+    name = system.name or "trajectory"
+
+    def set_line(artist, xyz):
+        if d == 3:
+            artist.set_data_3d(*xyz.T)
+        else:
+            artist.set_data(*xyz.T)
+
+    images = []
+    for i in idx:
+        lo = max(0, i - trail_len)
+        for b in range(B):
+            for artist, link in zip(rods[b], links):
+                set_line(artist, _link_xyz(P[b, i], link))
+            for j, artist in enumerate(trails[b]):
+                set_line(artist, P[b, lo : i + 1, j])
+            set_line(masses[b], P[b, i])
+        title.set_text(f"{name}   t = {t[i]:.2f}")
+        canvas.draw()
+        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3]).quantize(colors=64))
+
+    duration = int(round(1000.0 / fps))
+
+    def write(f):
+        images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
+
+    _atomic_write(path, write)
+    return len(images)
