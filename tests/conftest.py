@@ -1,10 +1,8 @@
-"""Tests run in float64; the library itself never touches jax_enable_x64."""
+"""Tests run in float64; the library itself never touches jax_enable_x64.
 
-import os
+No XLA flags are set here on purpose: the engine must not hang on a 2-core machine without them.
+"""
 
-# Remove the XLA:CPU scheduler deadlock on 2-core machines for any LAPACK call a test might make.
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
-
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)
