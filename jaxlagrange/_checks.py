@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._constraints import constraint_terms
+from ._constraints import constraint_terms, stacked_terms
 from ._dynamics import mass_matrix
 from ._pytree import combine, is_tracer
 
@@ -20,13 +20,15 @@ def constraint_tolerance(dtype) -> float:
 
 @functools.partial(jax.jit, static_argnames=("static",))
 def _initial_quantities(data, q, qdot, t, *, static):
-    L, C, _ = combine(data, static)
+    L, C, _, D = combine(data, static)
     M = jax.vmap(mass_matrix(L), in_axes=(0, 0, None))(q, qdot, t)
     eig = jnp.linalg.eigvalsh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
     out = {"eig": eig, "finite_M": jnp.all(jnp.isfinite(M), axis=(-1, -2))}
     if C is not None:
-        c, J, cd, _ = jax.vmap(lambda a, b: constraint_terms(C, a, b, t))(q, qdot)
-        out.update(c=c, cdot=cd, sv=jnp.linalg.svd(J, compute_uv=False), Jscale=jnp.max(jnp.abs(J), axis=(-1, -2)))
+        out["c"] = jax.vmap(lambda a, b: constraint_terms(C, a, b, t)[0])(q, qdot)
+    if C is not None or D is not None:
+        A, d, _ = jax.vmap(lambda a, b: stacked_terms(C, D, a, b, t))(q, qdot)
+        out.update(cdot=d, sv=jnp.linalg.svd(A, compute_uv=False), Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
     return out
 
 
@@ -35,7 +37,7 @@ def _where(bad) -> str:
     return "" if bad.size == 1 else f" (batch element {idx[0]}, {idx.size} of {bad.size} affected)"
 
 
-def check_initial_state(L, C, Q, q, qdot, t, *, data, static) -> None:
+def check_initial_state(L, C, Q, D, q, qdot, t, *, data, static) -> None:
     """Raise ``ValueError`` naming the problem for a bad initial state ``q, qdot`` of shape ``(B, n)``."""
     n = q.shape[-1]
     out = jax.eval_shape(L, q[0], qdot[0], t)
@@ -45,12 +47,19 @@ def check_initial_state(L, C, Q, q, qdot, t, *, data, static) -> None:
         fshape = jax.eval_shape(Q, q[0], qdot[0], t).shape
         if fshape != (n,):
             raise ValueError(f"forces Q(q, qdot, t) must return shape ({n},), got {fshape}")
+    m = 0
     if C is not None:
         cshape = jax.eval_shape(C, q[0], t).shape
         if len(cshape) != 1 or cshape[0] < 1:
             raise ValueError(f"constraints C(q, t) must return shape (m,) with m >= 1, got {cshape}")
-        if cshape[0] >= n:
-            raise ValueError(f"{cshape[0]} constraints on {n} coordinates leave no freedom: need m < n")
+        m += cshape[0]
+    if D is not None:
+        dshape = jax.eval_shape(D, q[0], qdot[0], t).shape
+        if len(dshape) != 1 or dshape[0] < 1:
+            raise ValueError(f"velocity_constraints D(q, qdot, t) must return shape (k,) with k >= 1, got {dshape}")
+        m += dshape[0]
+    if m >= n:
+        raise ValueError(f"{m} constraints on {n} coordinates leave no freedom: need m < n")
     if is_tracer(q, qdot, t, data):
         return
     qn, vn = np.asarray(q), np.asarray(qdot)
@@ -76,7 +85,7 @@ def check_initial_state(L, C, Q, q, qdot, t, *, data, static) -> None:
             "the mass matrix ∂²L/∂q̇² is singular at the initial state (smallest eigenvalue "
             f"{eig[sing][0, 0]:.3g}){_where(sing)}: some coordinate has no kinetic term, or coordinates are degenerate"
         )
-    if C is None:
+    if C is None and D is None:
         return
     sv = res["sv"]
     rank_tol = max(sv.shape[-1], n) * np.finfo(sv.dtype).eps * 1e3
@@ -87,7 +96,7 @@ def check_initial_state(L, C, Q, q, qdot, t, *, data, static) -> None:
             f"{sv.shape[-1]} (singular values {np.array2string(sv[deficient][0], precision=3)}){_where(deficient)}"
         )
     ctol = constraint_tolerance(q.dtype)
-    off = np.max(np.abs(res["c"]), axis=-1)
+    off = np.max(np.abs(res["c"]), axis=-1) if C is not None else np.zeros(qn.shape[0])
     bad = off > ctol * np.maximum(1.0, np.max(np.abs(qn), axis=-1))
     if bad.any():
         raise ValueError(
@@ -99,6 +108,6 @@ def check_initial_state(L, C, Q, q, qdot, t, *, data, static) -> None:
     badv = offv > ctol * vscale
     if badv.any():
         raise ValueError(
-            "the initial velocity violates the constraints: max |dC/dt| = |J qdot0 + ∂C/∂t| = "
+            "the initial velocity violates the constraints: max |dC/dt| = |J qdot0 + ∂C/∂t| (or |D|) = "
             f"{offv.max():.3g} > tolerance{_where(badv)}. Use jl.project(L, C, q0, qdot0, t0) to fix it."
         )

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from ._dynamics import _t, el_terms
 from ._linalg import cho_solve, cholesky
-from ._system import resolve
+from ._system import resolve, resolve_velocity
 
 
 def constraint_terms(C, q, qdot, t):
@@ -32,10 +32,33 @@ def constraint_terms(C, q, qdot, t):
     return c, J, cd, b
 
 
-def constrained_accelerations(L, C, forces, q, qdot, t):
-    """``(q̈, λ)`` solving ``M q̈ = f + Jᵀλ``, ``J q̈ + b = 0``."""
+def velocity_constraint_terms(D, q, qdot, t):
+    """``(A, d, b)`` for velocity constraints ``D(q, q̇, t) = A(q, t) q̇ + a(q, t) = 0``: ``A = ∂D/∂q̇``, the value
+    ``d = D(q, q̇, t)`` and ``b = Ḋ − A q̈ = (∂D/∂q) q̇ + ∂D/∂t`` (one ``jvp`` along ``(q̇, 0, 1)``)."""
+    t = _t(t, q)
+    A = jax.jacfwd(D, argnums=1)(q, qdot, t)
+    d, b = jax.jvp(D, (q, qdot, t), (qdot, jnp.zeros_like(qdot), jnp.ones_like(t)))
+    return A, d, b
+
+
+def stacked_terms(C, D, q, qdot, t):
+    """``(A, d, b)`` for holonomic ``C`` and velocity constraints ``D`` together: rows ``[J; ∂D/∂q̇]`` of the
+    velocity-level constraints ``A q̇ + … = d``, and the bias ``b`` of their time derivative ``A q̈ + b = 0``."""
+    rows = []
+    if C is not None:
+        _, J, cd, b = constraint_terms(C, q, qdot, t)
+        rows.append((J, cd, b))
+    if D is not None:
+        rows.append(velocity_constraint_terms(D, q, qdot, t))
+    A, d, b = (jnp.concatenate(x, axis=0) for x in zip(*rows))
+    return A, d, b
+
+
+def constrained_accelerations(L, C, forces, q, qdot, t, D=None):
+    """``(q̈, λ)`` solving ``M q̈ = f + Aᵀλ``, ``A q̈ + b = 0``, with ``A = J`` (and the velocity-constraint rows
+    ``∂D/∂q̇`` below it when ``D`` is given)."""
     M, f = el_terms(L, forces, q, qdot, t)
-    _, J, _, b = constraint_terms(C, q, qdot, t)
+    J, _, b = stacked_terms(C, D, q, qdot, t)
     Lc = cholesky(M)
     a0 = cho_solve(Lc, f)
     MJt = cho_solve(Lc, J.T)  # (n, m)
@@ -44,35 +67,52 @@ def constrained_accelerations(L, C, forces, q, qdot, t):
     return a0 + MJt @ lam, lam
 
 
-def multipliers(L: Callable, constraints: Callable | None = None, forces: Callable | None = None) -> Callable:
+def multipliers(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+) -> Callable:
     """``λ(q, q̇, t)``, shape ``(m,)``: the Lagrange multipliers of ``L̃ = L + λ^α C_α``.
 
-    For the plane pendulum in Cartesian coordinates, ``λ = −(m / 2l²)(ẋ² + ẏ² − g y)``.
+    For the plane pendulum in Cartesian coordinates, ``λ = −(m / 2l²)(ẋ² + ẏ² − g y)``. With velocity
+    constraints, their multipliers follow the holonomic ones (shape ``(m + k,)``).
     """
     L, constraints, forces = resolve(L, constraints, forces)
-    if constraints is None:
+    D = resolve_velocity(L, velocity_constraints)
+    if constraints is None and D is None:
         raise ValueError("multipliers needs constraints: pass constraints=C or a System that has them")
-    return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t)[1]
+    return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t, D)[1]
 
 
-def constraint_forces(L: Callable, constraints: Callable | None = None, forces: Callable | None = None) -> Callable:
-    """``F(q, q̇, t) = λ^α ∂C_α/∂q``, shape ``(n,)``: the generalized force that holds the motion on ``C = 0``."""
+def constraint_forces(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+) -> Callable:
+    """``F(q, q̇, t) = λ^α ∂C_α/∂q``, shape ``(n,)``: the generalized force that holds the motion on ``C = 0``
+    (plus ``λ^β ∂D_β/∂q̇`` for velocity constraints ``D``)."""
     L, constraints, forces = resolve(L, constraints, forces)
-    lam = multipliers(L, constraints, forces)
+    D = resolve_velocity(L, velocity_constraints)
+    lam = multipliers(L, constraints, forces, velocity_constraints=D)
 
     def F(q, qdot, t):
-        J = jax.jacfwd(constraints, argnums=0)(q, _t(t, q))
-        return J.T @ lam(q, qdot, t)
+        A = stacked_terms(constraints, D, q, qdot, t)[0]
+        return A.T @ lam(q, qdot, t)
 
     return F
 
 
-def project_state(M_of, C, q, qdot, t, iters: int):
-    """Mass-weighted projection onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0``.
+def project_state(M_of, C, q, qdot, t, iters: int, D=None):
+    """Mass-weighted projection onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0`` (and ``D(q, q̇, t) = 0``).
 
     Positions: ``iters`` Newton steps ``q ← q − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ C(q)``, the smallest correction in the kinetic
-    metric. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ (J q̇ + ∂C/∂t)``.
-    ``M`` is taken once at the incoming state: it only weights the correction, the fixed point is the same.
+    metric. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Aᵀ (A M⁻¹ Aᵀ)⁻¹ r`` with ``A`` and ``r`` the
+    stacked velocity-level constraints and their residuals. ``M`` is taken once at the incoming state: it only
+    weights the correction, the fixed point is the same.
     """
     t = _t(t, q)
     Lc = cholesky(M_of(q, qdot, t))
@@ -82,10 +122,10 @@ def project_state(M_of, C, q, qdot, t, iters: int):
         S = J @ MJt
         return x - MJt @ cho_solve(cholesky(0.5 * (S + S.T)), r)
 
-    for _ in range(iters):
-        J = jax.jacfwd(C, argnums=0)(q, t)
-        q = correct(q, J, C(q, t))
-    J = jax.jacfwd(C, argnums=0)(q, t)
-    Ct = jax.jacfwd(C, argnums=1)(q, t)
-    qdot = correct(qdot, J, J @ qdot + Ct)
+    if C is not None:
+        for _ in range(iters):
+            J = jax.jacfwd(C, argnums=0)(q, t)
+            q = correct(q, J, C(q, t))
+    A, d, _ = stacked_terms(C, D, q, qdot, t)
+    qdot = correct(qdot, A, d)
     return q, qdot

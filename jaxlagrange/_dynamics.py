@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from ._linalg import cho_solve, cholesky
-from ._system import resolve
+from ._system import resolve, resolve_velocity
 
 
 def _t(t, like):
@@ -95,17 +95,25 @@ def el_terms(L: Callable, forces: Callable | None, q, qdot, t):
     return M, f
 
 
-def accelerations(L: Callable, constraints: Callable | None = None, forces: Callable | None = None) -> Callable:
+def accelerations(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+) -> Callable:
     """``q̈(q, q̇, t)`` from the Euler–Lagrange equations, shape ``(n,)``.
 
     Unconstrained: ``q̈ = M⁻¹ (∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q)``, by a Cholesky solve in plain ``jnp``.
-    With ``constraints`` the multiplier equations are solved too (see ``jl.multipliers``).
+    With ``constraints`` (or ``velocity_constraints``) the multiplier equations are solved too
+    (see ``jl.multipliers``).
     """
     L, constraints, forces = resolve(L, constraints, forces)
-    if constraints is not None:
+    D = resolve_velocity(L, velocity_constraints)
+    if constraints is not None or D is not None:
         from ._constraints import constrained_accelerations
 
-        return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t)[0]
+        return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t, D)[0]
 
     def a(q, qdot, t):
         M, f = el_terms(L, forces, q, qdot, t)

@@ -11,9 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._integrators import METHODS, AbstractIntegrator, Problem
+from ._integrators import METHODS, RK4, AbstractIntegrator, Problem
 from ._pytree import combine, is_tracer, partition
-from ._system import resolve
+from ._system import resolve, resolve_velocity
 
 
 class Trajectory(NamedTuple):
@@ -57,13 +57,35 @@ def _scan_steps(step, carry, n: int, chunk: int | None):
     return carry
 
 
+def _scan_saves(save, carry, n: int, block: int | None):
+    """``lax.scan(save, carry, None, length=n)``. With ``block``, the saves run in checkpointed blocks of ``block``
+    saves: reverse mode then keeps the saved outputs and one carry per block, and recomputes one block at a time,
+    instead of keeping every step's intermediates."""
+    if block is None or block >= n:
+        return jax.lax.scan(save, carry, None, length=n)
+    n_blocks, rest = divmod(n, block)
+
+    @jax.checkpoint
+    def run_block(c, _):
+        return jax.lax.scan(save, c, None, length=block)
+
+    carry, ys = jax.lax.scan(run_block, carry, None, length=n_blocks)
+    ys = jax.tree_util.tree_map(lambda y: y.reshape(n_blocks * block, *y.shape[2:]), ys)
+    if rest:
+        # fewer than ``block`` saves left: their intermediates are within one block's worth
+        carry, ys_rest = jax.lax.scan(save, carry, None, length=rest)
+        ys = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), ys, ys_rest)
+    return carry, ys
+
+
 @functools.partial(
-    jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "chunk")
+    jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan")
 )
-def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, chunk):
-    L, C, Q = combine(data, static)
-    problem = Problem(L, C, Q)
+def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, plan):
+    L, C, Q, D = combine(data, static)
+    problem = Problem(L, C, Q, D)
     n_saves = steps // save_every
+    block, chunk = plan
 
     def one(q, qdot):
         state = integrator.init(problem, q, qdot, t0)
@@ -76,7 +98,7 @@ def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, chun
             carry = _scan_steps(step, carry, save_every, chunk)
             return carry, integrator.observe(problem, carry[1])
 
-        _, (qs, vs) = jax.lax.scan(save, (jnp.zeros((), jnp.int32), state), None, length=n_saves)
+        _, (qs, vs) = _scan_saves(save, (jnp.zeros((), jnp.int32), state), n_saves, block)
         qs = jnp.concatenate([q[None], qs])
         vs = jnp.concatenate([qdot[None], vs])
         return qs, vs
@@ -84,20 +106,39 @@ def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, chun
     qs, vs = jax.vmap(one)(q0, qdot0)
     ts = t0 + dt * jnp.arange(n_saves + 1, dtype=q0.dtype) * save_every
     lam = None
-    if C is not None:
+    if problem.constrained:
         lam = jax.vmap(jax.vmap(problem.multipliers, in_axes=(0, 0, 0)), in_axes=(0, 0, None))(qs, vs, ts)
     return ts, qs, vs, lam
 
 
-def _auto_chunk(save_every: int, checkpoint) -> int | None:
-    if checkpoint is False or checkpoint == 0:
-        return None
-    if checkpoint is None or checkpoint is True:
-        # √k chunks: reverse-mode memory ~ 2√k states instead of k; no cost at all in forward-only runs.
-        return None if save_every < 64 else max(1, math.isqrt(save_every))
-    if not isinstance(checkpoint, int) or checkpoint < 1:
-        raise ValueError(f"checkpoint must be None, a bool or a positive int chunk length, got {checkpoint!r}")
-    return checkpoint
+# Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
+_MIN_CHECKPOINT_STEPS = 256
+
+
+def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, int | None]:
+    """The checkpointing plan ``(block, chunk)`` for reverse mode: ``block`` saves per checkpointed block of the
+    save loop, or ``chunk`` steps per checkpointed chunk of the steps between two saves (``None``: not used).
+
+    A segment of ``c`` steps (``√steps`` by default) is the unit of recomputation. When saves are closer than ``c``
+    steps, blocks of ``c // save_every`` saves are checkpointed; otherwise the steps between saves run in
+    checkpointed chunks of ``c``. Either way reverse mode keeps the saved outputs, about ``steps / c`` carried
+    states and one segment's intermediates: ``O(√steps)`` states beyond the outputs instead of ``O(steps)``.
+    """
+    if checkpoint is None:
+        if steps < _MIN_CHECKPOINT_STEPS:
+            return None, None
+        checkpoint = True
+    if checkpoint is False or (isinstance(checkpoint, (int, np.integer)) and checkpoint == 0):
+        return None, None
+    if checkpoint is True:
+        c = max(1, math.isqrt(steps))
+    elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
+        c = int(checkpoint)
+    else:
+        raise ValueError(f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}")
+    if save_every > c:
+        return None, c
+    return max(1, c // save_every), None
 
 
 def simulate(
@@ -111,6 +152,7 @@ def simulate(
     method="rk4",
     constraints: Callable | None = None,
     forces: Callable | None = None,
+    velocity_constraints: Callable | None = None,
     save_every: int = 1,
     checkpoint=None,
     check: bool = True,
@@ -123,9 +165,15 @@ def simulate(
       dt: step, positive and finite. steps: number of steps (≥ 1). t0: initial time.
       method: ``"rk4"``, ``"variational"`` or an integrator instance (``jl.RK4(...)``, ``jl.Variational(...)``).
       constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``.
+      velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
       save_every: keep every ``save_every``-th state (must divide ``steps``).
-      checkpoint: chunk length for reverse-mode checkpointing of the steps between saves; ``None`` picks
-        ``√save_every`` when ``save_every ≥ 64``, ``False`` stores every step. It changes memory, not results.
+      checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
+        (``jax.grad``, ``jax.vjp``) keeps one state per segment plus the saved outputs, recomputing one segment at
+        a time on the way back: peak memory grows like ``√steps`` instead of ``steps``, for one extra forward pass.
+        ``None`` (default): ``c = √steps`` when ``steps ≥ 256``, else no checkpointing. ``True``: ``c = √steps``.
+        An int: ``c`` itself. ``False``: keep every step (fastest reverse pass, memory ∝ steps; about 90 KB per
+        step for 64 double pendulums in float64). Results, forward-mode and forward-only runs are unaffected.
+        With ``save_every=1`` and many saves the stored outputs themselves (and their cotangents) set the floor.
       check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running.
 
     Returns:
@@ -133,13 +181,19 @@ def simulate(
       ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``.
     """
     L, C, Q = resolve(L, constraints, forces)
+    D = resolve_velocity(L, velocity_constraints)
     integrator = get_integrator(method)
+    if D is not None and not isinstance(integrator, RK4):
+        raise ValueError(
+            "velocity (nonholonomic) constraints need method='rk4': the variational integrator handles holonomic "
+            "constraints only"
+        )
     if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
         raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
     if not isinstance(save_every, (int, np.integer)) or save_every < 1 or steps % save_every:
         raise ValueError(f"save_every must be a positive integer that divides steps={steps}, got {save_every!r}")
     steps, save_every = int(steps), int(save_every)
-    chunk = _auto_chunk(save_every, checkpoint)
+    plan = _auto_chunk(steps, save_every, checkpoint)
     if not is_tracer(dt):
         dt_val = np.asarray(dt)
         if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
@@ -160,14 +214,14 @@ def simulate(
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
 
-    data, static = partition((L, C, Q))
+    data, static = partition((L, C, Q, D))
     if check:
         from ._checks import check_initial_state
 
-        check_initial_state(L, C, Q, qf, vf, t0, data=data, static=static)
+        check_initial_state(L, C, Q, D, qf, vf, t0, data=data, static=static)
 
     ts, qs, vs, lam = _run(
-        data, qf, vf, t0, dt, static=static, integrator=integrator, steps=steps, save_every=save_every, chunk=chunk
+        data, qf, vf, t0, dt, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan
     )
     S = ts.shape[0]
     qs = qs.reshape(*batch, S, n)

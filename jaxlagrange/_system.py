@@ -19,6 +19,8 @@ class System:
       lagrangian: ``L(q, qdot, t) -> ()``.
       constraints: holonomic ``C(q, t) -> (m,)``, motion held on ``C = 0``; or ``None``.
       forces: generalized forces ``Q(q, qdot, t) -> (n,)`` entering ``d/dt ∂L/∂q̇ − ∂L/∂q = Q``; or ``None``.
+      velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot`` (``A(q, t) q̇ + a(q, t)``),
+        motion held on ``D = 0`` (rolling without slipping); or ``None``.
       q0, qdot0: default initial state, ``(n,)``.
       positions: ``positions(q, t) -> (k, d)`` Cartesian points (``d`` = 2 or 3) for drawing; or ``None``.
       params: the physical parameters the system was built from (a dict of scalars), for display.
@@ -30,9 +32,11 @@ class System:
     data: changing their values does not recompile a simulation.
     """
 
-    lagrangian: Callable = dataclasses.field(metadata={"static": False})
+    lagrangian: Callable
+    _: dataclasses.KW_ONLY
     constraints: Callable | None = None
     forces: Callable | None = None
+    velocity_constraints: Callable | None = None
     q0: Any = None
     qdot0: Any = None
     positions: Callable | None = None
@@ -66,3 +70,10 @@ def resolve(L, constraints=None, forces=None):
         constraints = L.constraints if constraints is None else constraints
         forces = L.forces if forces is None else forces
     return L, constraints, forces
+
+
+def resolve_velocity(L, velocity_constraints=None):
+    """The velocity constraints to use: the argument, else a System's own."""
+    if velocity_constraints is None and isinstance(L, System):
+        return L.velocity_constraints
+    return velocity_constraints

@@ -25,21 +25,32 @@ class Problem:
     lagrangian: Callable
     constraints: Callable | None = None
     forces: Callable | None = None
+    velocity_constraints: Callable | None = None
+
+    @property
+    def constrained(self) -> bool:
+        return self.constraints is not None or self.velocity_constraints is not None
 
     def accelerations(self, q, qdot, t):
-        if self.constraints is None:
+        if not self.constrained:
             M, f = el_terms(self.lagrangian, self.forces, q, qdot, t)
             return cho_solve(cholesky(M), f)
-        return constrained_accelerations(self.lagrangian, self.constraints, self.forces, q, qdot, t)[0]
+        return self.solve(q, qdot, t)[0]
 
     def multipliers(self, q, qdot, t):
-        return constrained_accelerations(self.lagrangian, self.constraints, self.forces, q, qdot, t)[1]
+        return self.solve(q, qdot, t)[1]
+
+    def solve(self, q, qdot, t):
+        """``(q̈, λ)`` of the constrained equations."""
+        return constrained_accelerations(
+            self.lagrangian, self.constraints, self.forces, q, qdot, t, self.velocity_constraints
+        )
 
     def mass(self, q, qdot, t):
         return mass_matrix(self.lagrangian)(q, qdot, t)
 
     def project(self, q, qdot, t, iters):
-        return project_state(self.mass, self.constraints, q, qdot, t, iters)
+        return project_state(self.mass, self.constraints, q, qdot, t, iters, self.velocity_constraints)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -13,8 +13,8 @@ class RK4(AbstractIntegrator):
 
     With constraints, ``q̈`` is the multiplier-constrained acceleration (index reduction), and after every step
     the state is projected back onto ``C = 0`` and ``J q̇ + ∂C/∂t = 0`` (``project_iters`` mass-weighted Newton
-    steps on the positions, then the exact velocity projection). ``project_iters=0`` turns projection off, and
-    the constraint error then grows as ``O(dt⁴)`` per unit time.
+    steps on the positions, then the exact velocity projection, velocity constraints ``D = 0`` included).
+    ``project_iters=0`` turns projection off, and the constraint error then grows as ``O(dt⁴)`` per unit time.
     """
 
     project_iters: int = 2
@@ -33,7 +33,7 @@ class RK4(AbstractIntegrator):
         k4q, k4v = v + dt * k3v, a(q + dt * k3q, v + dt * k3v, t + dt)
         q = q + (dt / 6) * (k1q + 2 * k2q + 2 * k3q + k4q)
         v = v + (dt / 6) * (k1v + 2 * k2v + 2 * k3v + k4v)
-        if problem.constraints is not None and self.project_iters > 0:
+        if problem.constrained and self.project_iters > 0:
             q, v = problem.project(q, v, t + dt, self.project_iters)
         return (q, v)
 

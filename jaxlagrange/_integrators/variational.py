@@ -30,7 +30,9 @@ class Variational(AbstractIntegrator):
     (exact in one step for Lagrangians quadratic in ``q̇``).
 
     Time-dependent and velocity-dependent (non-separable) Lagrangians are handled as they are, since only ``L``
-    itself enters ``L_d``.
+    itself enters ``L_d``. Generalized forces ``Q`` enter by the discrete Lagrange–d'Alembert principle,
+    ``F_d^± = (h/2) Q(q_{k+½}, (q_{k+1} − q_k)/h, t_k + h/2)`` added to ``D₁L_d`` and ``D₂L_d``; the map is then
+    no longer symplectic, as the physics demands. Velocity (nonholonomic) constraints are not supported here.
     """
 
     newton_iters: int = 4
@@ -51,9 +53,15 @@ class Variational(AbstractIntegrator):
         tm, t1 = t + 0.5 * h, t + h
         grad = jax.grad(L, argnums=(0, 1))
 
+        Q = problem.forces
+
         def d_terms(q1):
-            Lq, Lv = grad(0.5 * (q + q1), (q1 - q) / h, tm)
-            return 0.5 * h * Lq - Lv, 0.5 * h * Lq + Lv  # D1 L_d, D2 L_d
+            qm, vm = 0.5 * (q + q1), (q1 - q) / h
+            Lq, Lv = grad(qm, vm, tm)
+            if Q is not None:
+                # discrete Lagrange–d'Alembert: the forcing F_d^± = (h/2) Q at the midpoint joins ∂L/∂q
+                Lq = Lq + Q(qm, vm, tm)
+            return 0.5 * h * Lq - Lv, 0.5 * h * Lq + Lv  # D1 L_d (+F_d^-), D2 L_d (+F_d^+)
 
         def residual(q1, lam):
             r = p + d_terms(q1)[0]
@@ -65,9 +73,7 @@ class Variational(AbstractIntegrator):
             a = problem.accelerations(q, v, t)
             lam = None
         else:
-            from .._constraints import constrained_accelerations
-
-            a, lam = constrained_accelerations(L, C, problem.forces, q, v, t)
+            a, lam = problem.solve(q, v, t)
             B = 0.5 * h * jax.jacfwd(C, argnums=0)(q, t).T  # (n, m)
         q1 = q + h * v + 0.5 * h * h * a
 
