@@ -111,3 +111,24 @@ def test_rk4_energy_drift_is_small_and_fourth_order():
         errs.append(float(jnp.max(jnp.abs(E - E[0]) / jnp.abs(E[0]))))
     assert errs[1] < 1e-9
     assert errs[0] / errs[1] > 12  # at least fourth order (2⁴ = 16)
+
+
+@pytest.mark.parametrize("method,order", [("rk4", 4), ("variational", 2)])
+def test_damped_oscillator_forces_converge_to_closed_form(method, order):
+    # m ẍ = −k x − c ẋ (Q = −c q̇): x(t) = e^{−γt}(x₀ cos ω_d t + (γ x₀/ω_d) sin ω_d t), γ = c/2m.
+    m, k, c, x0 = 1.0, 4.0, 0.6, 0.8
+    L = lambda q, v, t: 0.5 * m * v @ v - 0.5 * k * q @ q  # noqa: E731
+    Q = lambda q, v, t: -c * v  # noqa: E731
+    gam = c / (2 * m)
+    wd = np.sqrt(k / m - gam**2)
+    T = 2.0
+    exact = np.exp(-gam * T) * (x0 * np.cos(wd * T) + gam * x0 / wd * np.sin(wd * T))
+    dts = [0.04, 0.02, 0.01]
+    errs = []
+    for dt in dts:
+        n = round(T / dt)
+        tr = jl.simulate(L, jnp.array([x0]), jnp.array([0.0]), dt=dt, steps=n, forces=Q, method=method, save_every=n)
+        errs.append(abs(float(tr.q[-1, 0]) - exact))
+    slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
+    assert abs(slope - order) < 0.3
+    assert errs[-1] < (1e-7 if order == 4 else 1e-3)
