@@ -137,8 +137,17 @@ def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, in
     else:
         raise ValueError(f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}")
     if save_every > c:
-        return None, c
-    return max(1, c // save_every), None
+        return None, _near_divisor(save_every, c)
+    return _near_divisor(steps // save_every, max(1, c // save_every)), None
+
+
+def _near_divisor(n: int, target: int) -> int:
+    """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
+    no remainder loop, so the step is compiled once instead of twice."""
+    divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
+    if not divisors:
+        return target
+    return min(divisors, key=lambda d: abs(math.log(d / target)))
 
 
 def simulate(
