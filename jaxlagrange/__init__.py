@@ -13,11 +13,14 @@ from ._dynamics import (
     mass_matrix as mass_matrix,
     momenta as momenta,
 )
+from ._fit import FitResult as FitResult, default_optimizer as default_optimizer, fit as fit
 from ._integrators import AbstractIntegrator as AbstractIntegrator, RK4 as RK4, Variational as Variational
+from ._lyapunov import flow_jacobian as flow_jacobian, lyapunov_exponent as lyapunov_exponent
 from ._io import load_trajectory as load_trajectory, save_trajectory as save_trajectory
 from ._plot import animate as animate, plot_trajectory as plot_trajectory
 from ._project import project as project
 from ._simulate import Trajectory as Trajectory, simulate as simulate
+from ._sweep import sweep as sweep
 from ._system import System as System
 from ._transforms import compose as compose, point_transform as point_transform
 
