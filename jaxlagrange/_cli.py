@@ -61,7 +61,12 @@ def _catalog() -> dict:
         import systems
     except ImportError as e:
         raise CLIError(f"the system catalog (package 'systems') cannot be imported: {e}") from None
-    return systems.catalog()
+    catalog = getattr(systems, "catalog", None)
+    if catalog is None:
+        # Seen with an editable install made before systems/ had an __init__.py: a namespace package is found.
+        where = ", ".join(getattr(systems, "__path__", [])) or "?"
+        raise CLIError(f"the package 'systems' found at {where} has no catalog(); reinstall jaxlagrange")
+    return catalog()
 
 
 def _load_user_file(spec: str) -> Source:
@@ -94,9 +99,13 @@ def _resolve_system(spec: str) -> Source:
     cat = _catalog()
     if spec not in cat:
         close = difflib.get_close_matches(spec, list(cat), n=3, cutoff=0.5)
-        hint = f"; did you mean {' or '.join(close)}?" if close else "; 'jaxlagrange list' shows them"
+        hint = f"; did you mean {_either(close)}?" if close else "; 'jaxlagrange list' shows them"
         raise CLIError(f"unknown system {spec!r}{hint}")
     return Source(spec, cat[spec], spec)
+
+
+def _either(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " or " + names[-1]
 
 
 def _signature(factory) -> tuple[dict[str, Any], bool]:
@@ -113,6 +122,12 @@ def _signature(factory) -> tuple[dict[str, Any], bool]:
 def _convert(name: str, text: str, default: Any):
     """``text`` as the type of the parameter's default (int, bool, str; float otherwise)."""
     text = text.strip()
+    if isinstance(default, (tuple, list)) or (default is None and "," in text):
+        items = [v for v in text.split(",") if v.strip()]
+        as_int = bool(default) and all(isinstance(d, int) and not isinstance(d, bool) for d in default)
+        return tuple(_convert(name, v, 0 if as_int else 0.0) for v in items)
+    if default is None and text.lower() == "none":
+        return None
     try:
         if isinstance(default, bool):
             if text.lower() in ("1", "true", "yes", "on"):
@@ -142,7 +157,7 @@ def _check_param_name(name: str, source: Source, known: dict, var_kw: bool) -> N
     if name in known or var_kw:
         return
     close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.5)
-    hint = f"; did you mean {' or '.join(close)}?" if close else ""
+    hint = f"; did you mean {_either(close)}?" if close else ""
     have = ", ".join(known) or "none"
     raise CLIError(f"unknown parameter {name!r} for {source.name} (parameters: {have}){hint}")
 
@@ -283,14 +298,20 @@ class _Progress:
     def __init__(self, total: int, enabled: bool, width: int = 30):
         self.total, self.enabled, self.width = total, enabled, width
         self.start = time.perf_counter()
+        self.mark = None  # (time, done) after the first chunk: the ETA leaves compilation out
 
     def update(self, done: int, note: str = "") -> None:
         if not self.enabled:
             return
+        now = time.perf_counter()
         frac = done / self.total
         filled = int(self.width * frac)
-        elapsed = time.perf_counter() - self.start
-        eta = f"eta {elapsed / frac - elapsed:5.1f} s" if 0 < frac < 1 and not note else ""
+        elapsed = now - self.start
+        eta = ""
+        if self.mark is None and done > 0:
+            self.mark = (now, done)
+        elif self.mark is not None and 0 < frac < 1 and now > self.mark[0]:
+            eta = f"eta {(self.total - done) * (now - self.mark[0]) / (done - self.mark[1]):5.1f} s"
         bar = "#" * filled + "-" * (self.width - filled)
         sys.stderr.write(f"\r[{bar}] {frac:4.0%} {done}/{self.total} steps {elapsed:6.1f} s {eta}{note}   ")
         sys.stderr.flush()
@@ -409,10 +430,14 @@ def _summary(system, traj, timing, args, batch: int) -> list[str]:
         + (f", batch of {batch}" if batch > 1 else "")
         + f": t = {t[0]:g} → {t[-1]:g}, {t.size} saved states"
     )
-    how = "after the first chunk" if timing.compiled_once else "compilation included"
-    lines.append(
-        f"speed: {timing.steps_per_s:.3g} steps/s ({how}; first chunk {timing.first:.2f} s, total {timing.total:.2f} s)"
-    )
+    if timing.compiled_once:
+        per = " (batch × steps / s)" if batch > 1 else ""
+        lines.append(
+            f"speed: {timing.steps_per_s:.3g} steps/s{per} after compilation "
+            f"(first chunk with compilation {timing.first:.2f} s, total {timing.total:.2f} s)"
+        )
+    else:
+        lines.append(f"time: {timing.total:.2f} s, compilation included (too short a run to measure a speed)")
     q_first, v_first = np.asarray(traj.q)[..., 0, :], np.asarray(traj.qdot)[..., 0, :]
     cons = conservation(system, q_first.reshape(-1, q_first.shape[-1])[0], v_first.reshape(-1, v_first.shape[-1])[0])
     E = energies(system, traj)
@@ -490,10 +515,15 @@ def _cmd_run(args) -> int:
             q0, qdot0 = (np.asarray(x) for x in jl.project(system, None, q0.astype(dtype), qdot0.astype(dtype), args.t0))
     q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
 
-    traj, timing = integrate(
-        system, q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method, save_every=save_every,
-        progress=args.progress,
-    )
+    try:
+        traj, timing = integrate(
+            system, q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method, save_every=save_every,
+            progress=args.progress,
+        )
+    except ValueError as e:
+        if constrained and "constraint surface" in str(e) and not args.project:
+            raise CLIError(f"{e} On the command line: add --project.") from None
+        raise
     print(f"{system.name or source.name}: " + " ".join(f"{k}={_fmt(v)}" for k, v in system.params.items()))
     for line in _summary(system, traj, timing, args, batch):
         print(line)
@@ -571,7 +601,7 @@ def _cmd_sweep(args) -> int:
     names = _coord_names(base)
     print(f"{base.name or source.name}: sweep of {name} over {len(values)} values, {args.steps} steps of dt={args.dt:g}"
           f" with {args.method} ({len(values) * args.steps / elapsed:.3g} steps/s, compilation included)")
-    header = f"{name:>12}  " + "  ".join(f"{c:>12}" for c in names) + "  " + "  ".join(f"{'d' + c:>12}" for c in names)
+    header = f"{name:>12}  " + "  ".join(f"{c:>12}" for c in names) + "  " + "  ".join(f"{c + 'dot':>12}" for c in names)
     print(f"final states at t = {float(traj.t[-1]):g}:")
     print(header)
     for i, v in enumerate(values):

@@ -20,6 +20,11 @@ from ._system import System
 _BATCH_STYLE = dict(lw=0.8, alpha=0.55)
 
 
+def _energy_color(b: int, B: int) -> str:
+    # One run: energy in red; a batch: the same colour per element as in the coordinate panels.
+    return "C3" if B == 1 else f"C{b % 10}"
+
+
 def _atomic_write(path, write: Callable[[io.BufferedWriter], None]) -> None:
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
@@ -59,8 +64,30 @@ def _points(system, traj) -> np.ndarray:
     return P
 
 
+def _view(P: np.ndarray) -> tuple[np.ndarray, str]:
+    """Points to draw and a note: 3-D motion that stays near a plane z = const (orbits of low inclination) reads
+    better seen from above, so it is projected onto x-y; truly 3-D motion keeps its 3-D view."""
+    if P.shape[-1] == 2:
+        return P, ""
+    pts = P.reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=-1)]
+    if pts.size == 0:
+        return P, ""
+    extent = pts.max(axis=0) - pts.min(axis=0)
+    if extent[2] <= 0.25 * max(extent[0], extent[1]):
+        return P[..., :2], ", seen from above"
+    return P, ""
+
+
 def _uses_origin(links) -> bool:
     return any(-1 in pair for pair in links)
+
+
+def _mark_origin(ax, d: int, links) -> None:
+    """The fixed origin: a pivot square when rods hang from it, else a faint cross (the sun, the nucleus, the axis
+    of a field sit there in the catalog's systems)."""
+    style = dict(marker="s", color="k", ms=5) if _uses_origin(links) else dict(marker="+", color="0.4", ms=9)
+    ax.plot(*np.zeros((1, d)).T, ls="none", **style)
 
 
 def _link_xyz(frame: np.ndarray, link) -> np.ndarray:
@@ -86,7 +113,7 @@ def _set_limits(ax, lims) -> None:
     ax.set_ylim(*lims[1])
     if len(lims) == 3:
         ax.set_zlim(*lims[2])
-        ax.set_box_aspect((1, 1, 1))
+        ax.set_box_aspect((1, 1, 1), zoom=0.9)
     else:
         ax.set_aspect("equal", adjustable="box")
 
@@ -132,7 +159,7 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         for i in range(n):
             ax = fig.add_subplot(left[i, 0], sharex=coord_axes[0] if coord_axes else None)
             for b in range(B):
-                ax.plot(t, q[b, :, i], color="C0" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+                ax.plot(t, q[b, :, i], color="C0" if b == 0 else f"C{b % 10}", **({"zorder": 3} if b == 0 else _BATCH_STYLE))
             ax.set_ylabel(names[i])
             coord_axes.append(ax)
     else:
@@ -140,7 +167,7 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         for i in range(n):
             ax.plot(t, q[0, :, i], label=names[i], color=f"C{i % 10}")
         ax.set_ylabel("q")
-        ax.legend(fontsize="small", ncol=max(1, n // 6), loc="upper right")
+        ax.legend(fontsize="small", ncol=max(1, n // 12), loc="upper left", bbox_to_anchor=(1.0, 1.0))
         coord_axes.append(ax)
     coord_axes[0].set_title("generalized coordinates" + (f" (batch of {B} shown)" if B > 1 else ""))
 
@@ -148,13 +175,13 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
     if cons.energy:
         err, relative = relative_energy_error(E)
         for b in range(B):
-            ax_e.plot(t, err[b], color="C3" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+            ax_e.plot(t, err[b], color=_energy_color(b, B), **({"zorder": 3} if b == 0 else _BATCH_STYLE))
         ax_e.set_ylabel("(h − h₀)/|h₀|" if relative else "h − h₀")
         ax_e.set_title(f"energy error, max {np.max(np.abs(err)):.2e}")
         ax_e.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
     else:
         for b in range(B):
-            ax_e.plot(t, E[b], color="C3" if b == 0 else f"C{b % 10}", **({} if b == 0 else _BATCH_STYLE))
+            ax_e.plot(t, E[b], color=_energy_color(b, B), **({"zorder": 3} if b == 0 else _BATCH_STYLE))
         ax_e.set_ylabel("h")
         ax_e.set_title(f"energy function h (not conserved: {cons.why_not})")
     ax_e.set_xlabel("t")
@@ -162,7 +189,7 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         ax.tick_params(labelbottom=False)
 
     if positions is not None:
-        P = _points(system, flat)
+        P, view = _view(_points(system, flat))
         k, d = P.shape[-2:]
         links = tuple(system.links)
         ax_p = fig.add_subplot(outer[0, 1], projection="3d" if d == 3 else None)
@@ -175,11 +202,10 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         for link in links:
             ax_p.plot(*_link_xyz(final, link).T, color="k", lw=2.0)
         ax_p.plot(*final.T, "o", color="k", ms=6, ls="none")
-        if _uses_origin(links):
-            ax_p.plot(*np.zeros((1, d)).T, "s", color="k", ms=5, ls="none")
+        _mark_origin(ax_p, d, links)
         _set_limits(ax_p, _limits(P, _uses_origin(links)))
         _label_axes(ax_p, d)
-        ax_p.set_title("paths of the points (final configuration in black)")
+        ax_p.set_title(f"paths of the points\n(final configuration in black{view})")
         if k <= 8:
             ax_p.legend(fontsize="small", loc="upper right")
 
@@ -202,7 +228,7 @@ def animate(
     *,
     frames: int = 100,
     fps: float = 20.0,
-    trail: float = 0.2,
+    trail: float = 0.15,
     max_curves: int = 8,
     size: float = 4.5,
     dpi: int = 80,
@@ -225,7 +251,7 @@ def animate(
     if frames < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
     flat = _flat_batch(traj, max_curves)
-    P = _points(system, flat)
+    P, view = _view(_points(system, flat))
     B, S, k, d = P.shape
     links = tuple(system.links)
     t = flat.t
@@ -240,19 +266,26 @@ def animate(
     if d == 2:
         ax.grid(alpha=0.3)
     for j in range(k):
-        ax.plot(*P[0, :, j].T, color=f"C{j % 10}", lw=0.6, alpha=0.2)
-    if _uses_origin(links):
-        ax.plot(*np.zeros((1, d)).T, "s", color="k", ms=5, ls="none")
+        ax.plot(*P[0, :, j].T, color=f"C{j % 10}", lw=0.7, alpha=0.3)
+    _mark_origin(ax, d, links)
 
     def line(**style):
-        return ax.plot(*np.zeros((d, 0)), **style)[0]
+        return ax.plot(*np.zeros((d, 0)), animated=True, **style)[0]
 
-    rods = [[line(color="k" if b == 0 else "0.5", lw=2.0 if b == 0 else 1.2) for _ in links] for b in range(B)]
-    trails = [[line(color=f"C{j % 10}", lw=1.4 if b == 0 else 0.8, alpha=1.0 if b == 0 else 0.5) for j in range(k)]
-              for b in range(B)]
-    masses = [line(marker="o", ls="none", color="k" if b == 0 else "0.45", ms=7 if b == 0 else 5) for b in range(B)]
-    title = ax.set_title("")
+    # Batch elements 1.. as grey rods and masses only; element 0 with its trail, drawn last so it stays on top.
+    rods = [[line(color="k" if b == 0 else "0.55", lw=2.0 if b == 0 else 1.0) for _ in links] for b in range(B)]
+    trails = [[line(color=f"C{j % 10}", lw=1.4) for j in range(k)]] + [[] for _ in range(1, B)]
+    masses = [line(marker="o", ls="none", color="k" if b == 0 else "0.45", ms=7 if b == 0 else 4) for b in range(B)]
     name = system.name or "trajectory"
+    title = ax.set_title(f"{name}   t = {t[-1]:.2f}")  # the layout below leaves room for it
+    dynamic = [a for b in reversed(range(B)) for a in (*rods[b], *trails[b], masses[b])] + [title]
+    # Blitting: draw the static parts (axes, faint paths) once with the layout fixed, then per frame only the moving
+    # artists over a copy of that background.
+    canvas.draw()
+    fig.set_layout_engine("none")
+    title.set_animated(True)
+    canvas.draw()
+    background = canvas.copy_from_bbox(fig.bbox)
 
     def set_line(artist, xyz):
         if d == 3:
@@ -270,9 +303,18 @@ def animate(
                 set_line(artist, P[b, lo : i + 1, j])
             set_line(masses[b], P[b, i])
         title.set_text(f"{name}   t = {t[i]:.2f}")
-        canvas.draw()
-        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3]).quantize(colors=64))
+        canvas.restore_region(background)
+        for artist in dynamic:
+            ax.draw_artist(artist)
+        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3].copy()))
 
+    # One palette for all frames, from a few frames side by side: colors stay steady and the file small.
+    sample = [images[j] for j in np.unique(np.linspace(0, len(images) - 1, 4).astype(int))]
+    montage = Image.new("RGB", (sample[0].width * len(sample), sample[0].height), "white")
+    for j, im in enumerate(sample):
+        montage.paste(im, (j * im.width, 0))
+    palette = montage.quantize(colors=96, method=Image.Quantize.FASTOCTREE)
+    images = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
     duration = int(round(1000.0 / fps))
 
     def write(f):

@@ -1,0 +1,114 @@
+"""Trajectory files: exact round trips, plain-array layout, atomic writes."""
+
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxlagrange as jl
+import jaxlagrange._io as jlio
+
+
+def _random_traj(rng, batch=(), S=7, n=3, m=None, dtype=np.float64):
+    t = np.linspace(0.0, 1.0, S).astype(dtype)
+    q = rng.standard_normal((*batch, S, n)).astype(dtype)
+    v = rng.standard_normal((*batch, S, n)).astype(dtype)
+    lam = None if m is None else rng.standard_normal((*batch, S, m)).astype(dtype)
+    return jl.Trajectory(t, q, v, lam)
+
+
+@pytest.mark.parametrize(
+    "batch, m, dtype", [((), None, np.float64), ((4,), 2, np.float64), ((2, 3), None, np.float32), ((), 1, np.float32)]
+)
+def test_round_trip_is_exact(tmp_path, batch, m, dtype):
+    # Bit-exact round trip of every field, dtype and shape; multipliers None stays None.
+    traj = _random_traj(np.random.default_rng(1), batch=batch, m=m, dtype=dtype)
+    meta = dict(
+        system="double_pendulum", params={"g": 9.81, "m1": 1.0, "n": 3}, dt=1e-3, method="rk4", version=jl.__version__,
+        coords=["theta1", "theta2"], flag=True, nothing=None, scalar=np.float64(0.1), jax_scalar=jnp.asarray(2.5),
+        values=np.array([0.5, 1.0, 2.0]),
+    )
+    path = tmp_path / "traj.npz"
+    jl.save_trajectory(path, traj, **meta)
+    back, got = jl.load_trajectory(path)
+    for name in ("t", "q", "qdot"):
+        a, b = getattr(traj, name), getattr(back, name)
+        assert b.dtype == a.dtype and b.shape == a.shape and np.array_equal(a, b)
+    if m is None:
+        assert back.multipliers is None
+    else:
+        assert back.multipliers.dtype == traj.multipliers.dtype and np.array_equal(back.multipliers, traj.multipliers)
+    assert np.array_equal(got.pop("values"), meta.pop("values"))
+    meta["scalar"], meta["jax_scalar"] = 0.1, 2.5
+    assert got == meta
+
+
+def test_file_is_plain_arrays_readable_without_pickle(tmp_path):
+    # Any npz reader can use the file: numeric arrays plus one JSON string, nothing pickled.
+    traj = _random_traj(np.random.default_rng(2), m=1)
+    path = tmp_path / "plain.npz"
+    jl.save_trajectory(path, traj, system="plane_pendulum_cartesian", params={"l": 1.0}, dt=0.01)
+    with np.load(path, allow_pickle=False) as f:
+        assert set(f.files) == {"t", "q", "qdot", "multipliers", "metadata"}
+        assert all(f[k].dtype != object for k in f.files)
+        header = json.loads(str(f["metadata"]))
+        np.testing.assert_array_equal(f["q"], traj.q)
+    assert header["metadata"] == {"system": "plane_pendulum_cartesian", "params": {"l": 1.0}, "dt": 0.01}
+
+
+def test_simulated_multipliers_survive_the_file(tmp_path):
+    # Plane pendulum in Cartesian coordinates: the stored λ still equals the seed's λ = −(m/2l²)(ẋ² + ẏ² − g y).
+    m, l, g = 1.3, 0.7, 9.81
+    L = lambda q, v, t: 0.5 * m * jnp.sum(v**2) - m * g * q[1]  # noqa: E731
+    C = lambda q, t: jnp.array([q[0] ** 2 + q[1] ** 2 - l**2])  # noqa: E731
+    q0 = jnp.array([l * np.sin(0.4), -l * np.cos(0.4)])
+    traj = jl.simulate(L, q0, jnp.zeros(2), dt=1e-3, steps=50, constraints=C, save_every=5)
+    path = tmp_path / "pend.npz"
+    jl.save_trajectory(path, traj, system="pendulum")
+    back, meta = jl.load_trajectory(path)
+    x, y = back.q[:, 0], back.q[:, 1]
+    lam = -(m / (2 * l**2)) * (back.qdot[:, 0] ** 2 + back.qdot[:, 1] ** 2 - g * y)
+    np.testing.assert_allclose(back.multipliers[:, 0], lam, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(x**2 + y**2, l**2, atol=1e-9)
+    assert meta == {"system": "pendulum"}
+
+
+def test_write_is_atomic(tmp_path, monkeypatch):
+    # A failure while writing leaves the previous file intact and no temporary file behind.
+    path = tmp_path / "keep.npz"
+    old = _random_traj(np.random.default_rng(3))
+    jl.save_trajectory(path, old, run=1)
+    before = path.read_bytes()
+
+    def broken_savez(f, **arrays):
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(jlio.np, "savez", broken_savez)
+    with pytest.raises(OSError, match="disk full"):
+        jl.save_trajectory(path, _random_traj(np.random.default_rng(4)), run=2)
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert os.listdir(tmp_path) == ["keep.npz"]
+    # Overwriting succeeds and replaces the content.
+    new = _random_traj(np.random.default_rng(5))
+    jl.save_trajectory(path, new, run=3)
+    back, meta = jl.load_trajectory(path)
+    assert np.array_equal(back.q, new.q) and meta == {"run": 3}
+    assert os.listdir(tmp_path) == ["keep.npz"]
+
+
+def test_bad_inputs_are_value_errors(tmp_path):
+    traj = _random_traj(np.random.default_rng(6))
+    with pytest.raises(ValueError, match="metadata 'bad' has type object"):
+        jl.save_trajectory(tmp_path / "x.npz", traj, bad=object())
+    with pytest.raises(ValueError, match="needs a jl.Trajectory"):
+        jl.save_trajectory(tmp_path / "x.npz", (traj.t, traj.q))
+    with pytest.raises(ValueError, match="cannot read trajectory file"):
+        jl.load_trajectory(tmp_path / "missing.npz")
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not a jaxlagrange trajectory file"):
+        jl.load_trajectory(tmp_path / "other.npz")
+    assert not (tmp_path / "x.npz").exists()
