@@ -239,7 +239,10 @@ def _system_options() -> argparse.ArgumentParser:
     p.add_argument("--t0", type=float, default=0.0, help="initial time (default 0)")
     p.add_argument("--method", choices=("rk4", "variational"), default="rk4", help="integrator (default rk4)")
     p.add_argument(
-        "--save-every", type=_positive_int, default=None, metavar="K",
+        "--save-every",
+        type=_positive_int,
+        default=None,
+        metavar="K",
         help=f"keep every K-th state; must divide --steps (default: at most {MAX_SAVED} saved states)",
     )
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
@@ -384,7 +387,9 @@ def integrate(system, q0, qdot0, *, dt, steps, t0, method, save_every, progress:
         rate = batch * steps / total
     timing = Timing(total, first, rate, len(sizes) > 1)
     out = jl.Trajectory(
-        np.concatenate(ts), np.concatenate(qs, axis=-2), np.concatenate(vs, axis=-2),
+        np.concatenate(ts),
+        np.concatenate(qs, axis=-2),
+        np.concatenate(vs, axis=-2),
         np.concatenate(lams, axis=-2) if lams else None,
     )
     return out, timing
@@ -458,13 +463,13 @@ def _summary(system, traj, timing, args, batch: int) -> list[str]:
         flat = p.reshape(-1, *p.shape[-2:])
         for i in cons.cyclic:
             drift = np.max(np.abs(flat[..., i] - flat[:, :1, i]))
-            lines.append(
-                f"  p_{names[i]}: {flat[0, 0, i]:.9g} → {flat[0, -1, i]:.9g}  (max change {drift:.3g})"
-            )
+            lines.append(f"  p_{names[i]}: {flat[0, 0, i]:.9g} → {flat[0, -1, i]:.9g}  (max change {drift:.3g})")
     q_last, v_last = np.asarray(traj.q)[..., -1, :], np.asarray(traj.qdot)[..., -1, :]
     which = " (batch element 0)" if batch > 1 else ""
     lines.append(f"final state{which}: q = {_vector(q_last.reshape(-1, q_last.shape[-1])[0])}")
-    lines.append(f"{' ' * (len('final state') + len(which))}  qdot = {_vector(v_last.reshape(-1, v_last.shape[-1])[0])}")
+    lines.append(
+        f"{' ' * (len('final state') + len(which))}  qdot = {_vector(v_last.reshape(-1, v_last.shape[-1])[0])}"
+    )
     return lines
 
 
@@ -512,12 +517,21 @@ def _cmd_run(args) -> int:
         noise[:, 0] = 0.0
         q0, qdot0 = q0 + noise[0], qdot0 + noise[1]
         if constrained:
-            q0, qdot0 = (np.asarray(x) for x in jl.project(system, None, q0.astype(dtype), qdot0.astype(dtype), args.t0))
+            q0, qdot0 = (
+                np.asarray(x) for x in jl.project(system, None, q0.astype(dtype), qdot0.astype(dtype), args.t0)
+            )
     q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
 
     try:
         traj, timing = integrate(
-            system, q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method, save_every=save_every,
+            system,
+            q0,
+            qdot0,
+            dt=args.dt,
+            steps=args.steps,
+            t0=args.t0,
+            method=args.method,
+            save_every=save_every,
             progress=args.progress,
         )
     except ValueError as e:
@@ -527,8 +541,9 @@ def _cmd_run(args) -> int:
     print(f"{system.name or source.name}: " + " ".join(f"{k}={_fmt(v)}" for k, v in system.params.items()))
     for line in _summary(system, traj, timing, args, batch):
         print(line)
-    _write_outputs(args, source, system, traj, save_every, batch=batch, spread=args.spread if args.batch else 0.0,
-                   seed=args.seed)
+    _write_outputs(
+        args, source, system, traj, save_every, batch=batch, spread=args.spread if args.batch else 0.0, seed=args.seed
+    )
     return 0
 
 
@@ -583,25 +598,52 @@ def _cmd_sweep(args) -> int:
     def model(value):
         return source.factory(**fixed, **{name: value})
 
+    import jax
+
     tic = time.perf_counter()
+    traj = None
     sweep = getattr(jl, "sweep", None)
     if sweep is not None:
-        traj = sweep(model, values_arr, q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method,
-                     save_every=save_every)
-        traj = jl.Trajectory(*(np.asarray(x) if x is not None else None for x in traj))
-    else:
-        # No jl.sweep in this build: one simulate per value; parameters are data, so it compiles once.
-        parts = [jl.simulate(model(v), q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method,
-                             save_every=save_every) for v in values]
+        try:
+            traj = sweep(
+                model,
+                values_arr,
+                q0,
+                qdot0,
+                dt=args.dt,
+                steps=args.steps,
+                t0=args.t0,
+                method=args.method,
+                save_every=save_every,
+            )
+            traj = jl.Trajectory(*(np.asarray(x) if x is not None else None for x in traj))
+        except jax.errors.ConcretizationTypeError:
+            # The factory looks at its parameter's value (a check such as `if l <= 0`), so it cannot be traced
+            # under jl.sweep's vmap; fall back to one run per value below.
+            traj = None
+    if traj is None:
+        # One simulate per value (it compiles once when the factory keeps its parameters as array data).
+        parts = [
+            jl.simulate(
+                model(v), q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method, save_every=save_every
+            )
+            for v in values
+        ]
         traj = jl.Trajectory(
-            np.asarray(parts[0].t), np.stack([p.q for p in parts]), np.stack([p.qdot for p in parts]),
+            np.asarray(parts[0].t),
+            np.stack([p.q for p in parts]),
+            np.stack([p.qdot for p in parts]),
             None if parts[0].multipliers is None else np.stack([p.multipliers for p in parts]),
         )
     elapsed = time.perf_counter() - tic
     names = _coord_names(base)
-    print(f"{base.name or source.name}: sweep of {name} over {len(values)} values, {args.steps} steps of dt={args.dt:g}"
-          f" with {args.method} ({len(values) * args.steps / elapsed:.3g} steps/s, compilation included)")
-    header = f"{name:>12}  " + "  ".join(f"{c:>12}" for c in names) + "  " + "  ".join(f"{c + 'dot':>12}" for c in names)
+    print(
+        f"{base.name or source.name}: sweep of {name} over {len(values)} values, {args.steps} steps of dt={args.dt:g}"
+        f" with {args.method} ({len(values) * args.steps / elapsed:.3g} steps/s, compilation included)"
+    )
+    header = (
+        f"{name:>12}  " + "  ".join(f"{c:>12}" for c in names) + "  " + "  ".join(f"{c + 'dot':>12}" for c in names)
+    )
     print(f"final states at t = {float(traj.t[-1]):g}:")
     print(header)
     for i, v in enumerate(values):
@@ -633,8 +675,13 @@ def build_parser() -> argparse.ArgumentParser:
     common = _system_options()
     p = sub.add_parser("run", parents=[common], help="integrate a system, print a summary, write files and pictures")
     p.add_argument("--batch", type=int, default=None, metavar="B", help="B initial conditions around the default")
-    p.add_argument("--spread", type=_nonneg_float, default=0.01, metavar="S",
-                   help="half-width of the uniform noise on q0 and qdot0 for --batch (default 0.01)")
+    p.add_argument(
+        "--spread",
+        type=_nonneg_float,
+        default=0.01,
+        metavar="S",
+        help="half-width of the uniform noise on q0 and qdot0 for --batch (default 0.01)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed for --batch (default 0)")
     p.add_argument("--out", metavar="FILE.npz", help="write the trajectory and its metadata")
     p.add_argument("--plot", metavar="FILE.png", help="write a summary figure")

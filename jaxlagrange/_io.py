@@ -48,7 +48,7 @@ def save_trajectory(path: str | os.PathLike, traj: Trajectory, **metadata: Any) 
     ``os.replace``, so readers never see a half-written file.
     """
     if not isinstance(traj, Trajectory):
-        raise ValueError(f"save_trajectory needs a jl.Trajectory, got {type(traj).__name__}")
+        raise ValueError(f"save_trajectory needs a jl.Trajectory, got {type(traj).__name__}")  # noqa: TRY004
     arrays: dict[str, np.ndarray] = {}
     for name in _FIELDS:
         value = getattr(traj, name)

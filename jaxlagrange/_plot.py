@@ -17,7 +17,7 @@ import numpy as np
 from ._diagnostics import conservation, energies, point_positions, relative_energy_error
 from ._system import System
 
-_BATCH_STYLE = dict(lw=0.8, alpha=0.55)
+_BATCH_STYLE = {"lw": 0.8, "alpha": 0.55}
 
 
 def _energy_color(b: int, B: int) -> str:
@@ -86,7 +86,7 @@ def _uses_origin(links) -> bool:
 def _mark_origin(ax, d: int, links) -> None:
     """The fixed origin: a pivot square when rods hang from it, else a faint cross (the sun, the nucleus, the axis
     of a field sit there in the catalog's systems)."""
-    style = dict(marker="s", color="k", ms=5) if _uses_origin(links) else dict(marker="+", color="0.4", ms=9)
+    style = {"marker": "s", "color": "k", "ms": 5} if _uses_origin(links) else {"marker": "+", "color": "0.4", "ms": 9}
     ax.plot(*np.zeros((1, d)).T, ls="none", **style)
 
 
@@ -159,7 +159,9 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         for i in range(n):
             ax = fig.add_subplot(left[i, 0], sharex=coord_axes[0] if coord_axes else None)
             for b in range(B):
-                ax.plot(t, q[b, :, i], color="C0" if b == 0 else f"C{b % 10}", **({"zorder": 3} if b == 0 else _BATCH_STYLE))
+                ax.plot(
+                    t, q[b, :, i], color="C0" if b == 0 else f"C{b % 10}", **({"zorder": 3} if b == 0 else _BATCH_STYLE)
+                )
             ax.set_ylabel(names[i])
             coord_axes.append(ax)
     else:
@@ -251,12 +253,12 @@ def animate(
     if frames < 1:
         raise ValueError(f"frames must be >= 1, got {frames}")
     flat = _flat_batch(traj, max_curves)
-    P, view = _view(_points(system, flat))
+    P, _ = _view(_points(system, flat))
     B, S, k, d = P.shape
     links = tuple(system.links)
     t = flat.t
     idx = np.unique(np.linspace(0, S - 1, min(frames, S)).round().astype(int))
-    trail_len = max(1, int(round(trail * S)))
+    trail_len = max(1, round(trail * S))
 
     fig = Figure(figsize=(size, size), dpi=dpi, layout="constrained")
     canvas = FigureCanvasAgg(fig)
@@ -315,7 +317,7 @@ def animate(
         montage.paste(im, (j * im.width, 0))
     palette = montage.quantize(colors=96, method=Image.Quantize.FASTOCTREE)
     images = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-    duration = int(round(1000.0 / fps))
+    duration = round(1000.0 / fps)
 
     def write(f):
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)

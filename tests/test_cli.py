@@ -73,8 +73,9 @@ def test_list_shows_every_catalog_system_with_its_parameters(capsys):
 def test_run_prints_energy_drift_and_writes_metadata(capsys, tmp_path):
     # The printed drift max|E−E0|/|E0| equals the drift of the closed-form double-pendulum energy along the saved run.
     out_file = tmp_path / "dp.npz"
-    rc, out, err = cli(capsys, "run", f"{USER}:double_pendulum", "--steps", 400, "--dt", 2e-3, "--param", "g=3.7",
-                       "--out", out_file)
+    rc, out, err = cli(
+        capsys, "run", f"{USER}:double_pendulum", "--steps", 400, "--dt", 2e-3, "--param", "g=3.7", "--out", out_file
+    )
     assert rc == 0, err
     traj, meta = jl.load_trajectory(out_file)
     E = _double_pendulum_energy(traj.q, traj.qdot, g=3.7)
@@ -94,8 +95,23 @@ def test_run_batch_projects_onto_the_constraint(capsys, tmp_path):
     # --batch spreads the initial state; for a Cartesian pendulum every element is put back on x² + y² = l² with
     # x ẋ + y ẏ = 0, and the multipliers come back with the trajectory.
     out_file = tmp_path / "b.npz"
-    rc, out, err = cli(capsys, "run", f"{USER}:cartesian_pendulum", "--param", "l=0.8", "--batch", 5, "--spread", 0.05,
-                       "--steps", 30, "--dt", 1e-3, "--out", out_file)
+    rc, out, err = cli(
+        capsys,
+        "run",
+        f"{USER}:cartesian_pendulum",
+        "--param",
+        "l=0.8",
+        "--batch",
+        5,
+        "--spread",
+        0.05,
+        "--steps",
+        30,
+        "--dt",
+        1e-3,
+        "--out",
+        out_file,
+    )
     assert rc == 0, err
     traj, meta = jl.load_trajectory(out_file)
     assert traj.q.shape == (5, 31, 2) and traj.multipliers.shape == (5, 31, 1)
@@ -171,7 +187,7 @@ def test_bad_arguments_give_one_line_and_status_2(capsys, tmp_path, argv, messag
     broken = tmp_path / "broken.py"
     broken.write_text("def f(:\n")
     argv = [a.replace("{USER}", str(USER)).replace("{BROKEN}", str(broken)) for a in argv]
-    rc, out, err = cli(capsys, *argv)
+    rc, _out, err = cli(capsys, *argv)
     assert rc == 2
     assert err.startswith("jaxlagrange: error: ") and err.count("\n") == 1, err
     assert message in err and "Traceback" not in err
@@ -193,8 +209,21 @@ def test_sweep_matches_harmonic_closed_form(capsys, tmp_path):
     # With F = 0 the oscillator is harmonic: x(t) = cos(√(k/m) t) from x = 1 at rest, for each swept k.
     out_file = tmp_path / "sweep.npz"
     ks = [1.0, 4.0, 9.0]
-    rc, out, err = cli(capsys, "sweep", f"{USER}:driven_oscillator", "--param", "F=0", "--param", "k=1,4,9",
-                       "--steps", 500, "--dt", 2e-3, "--out", out_file)
+    rc, out, err = cli(
+        capsys,
+        "sweep",
+        f"{USER}:driven_oscillator",
+        "--param",
+        "F=0",
+        "--param",
+        "k=1,4,9",
+        "--steps",
+        500,
+        "--dt",
+        2e-3,
+        "--out",
+        out_file,
+    )
     assert rc == 0, err
     traj, meta = jl.load_trajectory(out_file)
     assert traj.q.shape == (3, 501, 1)
@@ -202,7 +231,7 @@ def test_sweep_matches_harmonic_closed_form(capsys, tmp_path):
     np.testing.assert_array_equal(meta["values"], ks)
     assert meta["swept"] == "k" and meta["params"]["F"] == 0.0
     for k in ks:
-        assert re.search(rf"^\s+{k:g}\s+{np.cos(np.sqrt(k)):.6g}\b", out, re.M), out
+        assert re.search(rf"^\s+{k:g}\s+{np.cos(np.sqrt(k)):.6g}\b", out, re.MULTILINE), out
 
 
 def test_chunked_run_equals_one_simulate_and_shows_progress(capsys):
@@ -222,8 +251,21 @@ def test_chunked_run_equals_one_simulate_and_shows_progress(capsys):
 
 def test_plot_and_animation_from_the_command_line(capsys, tmp_path):
     png, gif = tmp_path / "dp.png", tmp_path / "dp.gif"
-    rc, out, err = cli(capsys, "run", f"{USER}:double_pendulum", "--steps", 300, "--dt", 1e-2, "--plot", png,
-                       "--animate", gif, "--frames", 12)
+    rc, out, err = cli(
+        capsys,
+        "run",
+        f"{USER}:double_pendulum",
+        "--steps",
+        300,
+        "--dt",
+        1e-2,
+        "--plot",
+        png,
+        "--animate",
+        gif,
+        "--frames",
+        12,
+    )
     assert rc == 0, err
     assert png.stat().st_size > 30_000
     with Image.open(png) as im:
@@ -244,9 +286,23 @@ def test_python_dash_m_runs_a_user_file(tmp_path):
     # A fresh process: `python -m jaxlagrange` on a user file, writing a file that loads back with its metadata.
     out_file = tmp_path / "p.npz"
     r = subprocess.run(
-        [sys.executable, "-m", "jaxlagrange", "run", f"{USER}:cartesian_pendulum", "--steps", "10", "--out",
-         str(out_file)],
-        capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=240,
+        [
+            sys.executable,
+            "-m",
+            "jaxlagrange",
+            "run",
+            f"{USER}:cartesian_pendulum",
+            "--steps",
+            "10",
+            "--out",
+            str(out_file),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=tmp_path,
+        timeout=240,
     )
     assert r.returncode == 0, r.stderr
     assert "constraint residual" in r.stdout
@@ -258,9 +314,16 @@ def test_console_script_bad_argument_has_no_traceback(tmp_path):
     script = Path(sys.executable).with_name("jaxlagrange")
     if not script.exists():
         pytest.skip("console script not installed next to this Python")
-    r = subprocess.run([str(script), "run", "double_pendulm"], capture_output=True, text=True, env=_env(),
-                       cwd=REPO, timeout=240)
+    r = subprocess.run(
+        [str(script), "run", "double_pendulm"],
+        check=False,
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=REPO,
+        timeout=240,
+    )
     assert r.returncode == 2
     assert r.stderr.startswith("jaxlagrange: error: unknown system") and "Traceback" not in r.stderr
-    r = subprocess.run([str(script), "--version"], capture_output=True, text=True, env=_env(), timeout=240)
+    r = subprocess.run([str(script), "--version"], check=False, capture_output=True, text=True, env=_env(), timeout=240)
     assert r.returncode == 0 and r.stdout.strip() == f"jaxlagrange {jl.__version__}"

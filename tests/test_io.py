@@ -25,11 +25,19 @@ def _random_traj(rng, batch=(), S=7, n=3, m=None, dtype=np.float64):
 def test_round_trip_is_exact(tmp_path, batch, m, dtype):
     # Bit-exact round trip of every field, dtype and shape; multipliers None stays None.
     traj = _random_traj(np.random.default_rng(1), batch=batch, m=m, dtype=dtype)
-    meta = dict(
-        system="double_pendulum", params={"g": 9.81, "m1": 1.0, "n": 3}, dt=1e-3, method="rk4", version=jl.__version__,
-        coords=["theta1", "theta2"], flag=True, nothing=None, scalar=np.float64(0.1), jax_scalar=jnp.asarray(2.5),
-        values=np.array([0.5, 1.0, 2.0]),
-    )
+    meta = {
+        "system": "double_pendulum",
+        "params": {"g": 9.81, "m1": 1.0, "n": 3},
+        "dt": 1e-3,
+        "method": "rk4",
+        "version": jl.__version__,
+        "coords": ["theta1", "theta2"],
+        "flag": True,
+        "nothing": None,
+        "scalar": np.float64(0.1),
+        "jax_scalar": jnp.asarray(2.5),
+        "values": np.array([0.5, 1.0, 2.0]),
+    }
     path = tmp_path / "traj.npz"
     jl.save_trajectory(path, traj, **meta)
     back, got = jl.load_trajectory(path)
@@ -61,8 +69,8 @@ def test_file_is_plain_arrays_readable_without_pickle(tmp_path):
 def test_simulated_multipliers_survive_the_file(tmp_path):
     # Plane pendulum in Cartesian coordinates: the stored λ still equals the seed's λ = −(m/2l²)(ẋ² + ẏ² − g y).
     m, l, g = 1.3, 0.7, 9.81
-    L = lambda q, v, t: 0.5 * m * jnp.sum(v**2) - m * g * q[1]  # noqa: E731
-    C = lambda q, t: jnp.array([q[0] ** 2 + q[1] ** 2 - l**2])  # noqa: E731
+    L = lambda q, v, t: 0.5 * m * jnp.sum(v**2) - m * g * q[1]
+    C = lambda q, t: jnp.array([q[0] ** 2 + q[1] ** 2 - l**2])
     q0 = jnp.array([l * np.sin(0.4), -l * np.cos(0.4)])
     traj = jl.simulate(L, q0, jnp.zeros(2), dt=1e-3, steps=50, constraints=C, save_every=5)
     path = tmp_path / "pend.npz"

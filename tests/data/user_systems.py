@@ -27,8 +27,13 @@ def double_pendulum(m1=1.0, m2=1.0, l1=1.0, l2=1.0, g=9.81):
         return T - g * (m1 * y[0] + m2 * y[1])
 
     return jl.System(
-        L, q0=jnp.array([2.0, 2.5]), qdot0=jnp.zeros(2), positions=positions,
-        params=dict(m1=m1, m2=m2, l1=l1, l2=l2, g=g), links=((-1, 0), (0, 1)), coords=("theta1", "theta2"),
+        L,
+        q0=jnp.array([2.0, 2.5]),
+        qdot0=jnp.zeros(2),
+        positions=positions,
+        params={"m1": m1, "m2": m2, "l1": l1, "l2": l2, "g": g},
+        links=((-1, 0), (0, 1)),
+        coords=("theta1", "theta2"),
         name="user_double_pendulum",
     )
 
@@ -43,8 +48,14 @@ def cartesian_pendulum(m=1.0, l=1.0, g=9.81):
         return jnp.array([q[0] ** 2 + q[1] ** 2 - l**2])
 
     return jl.System(
-        L, constraints=C, q0=jnp.array([l * jnp.sin(0.5), -l * jnp.cos(0.5)]), qdot0=jnp.zeros(2),
-        positions=lambda q, t: q[None, :], params=dict(m=m, l=l, g=g), links=((-1, 0),), coords=("x", "y"),
+        L,
+        constraints=C,
+        q0=jnp.array([l * jnp.sin(0.5), -l * jnp.cos(0.5)]),
+        qdot0=jnp.zeros(2),
+        positions=lambda q, t: q[None, :],
+        params={"m": m, "l": l, "g": g},
+        links=((-1, 0),),
+        coords=("x", "y"),
         name="user_cartesian_pendulum",
     )
 
@@ -57,8 +68,13 @@ def charged_particle(m=1.0, e=1.0, B=2.0):
         return 0.5 * m * jnp.sum(qdot**2) + e * jnp.dot(qdot, A)
 
     return jl.System(
-        L, q0=jnp.array([0.5, 0.0, 0.0]), qdot0=jnp.array([0.0, 1.0, 0.3]), positions=lambda q, t: q[None, :],
-        params=dict(m=m, e=e, B=B), coords=("x", "y", "z"), name="user_charged_particle",
+        L,
+        q0=jnp.array([0.5, 0.0, 0.0]),
+        qdot0=jnp.array([0.0, 1.0, 0.3]),
+        positions=lambda q, t: q[None, :],
+        params={"m": m, "e": e, "B": B},
+        coords=("x", "y", "z"),
+        name="user_charged_particle",
     )
 
 
@@ -68,8 +84,14 @@ def driven_oscillator(m=1.0, k=1.0, F=0.5, w=1.3):
     def L(q, qdot, t):
         return 0.5 * m * qdot[0] ** 2 - 0.5 * k * q[0] ** 2 + F * q[0] * jnp.cos(w * t)
 
-    return jl.System(L, q0=jnp.array([1.0]), qdot0=jnp.zeros(1), params=dict(m=m, k=k, F=F, w=w), coords=("x",),
-                     name="user_driven_oscillator")
+    return jl.System(
+        L,
+        q0=jnp.array([1.0]),
+        qdot0=jnp.zeros(1),
+        params={"m": m, "k": k, "F": F, "w": w},
+        coords=("x",),
+        name="user_driven_oscillator",
+    )
 
 
 def not_a_system():
