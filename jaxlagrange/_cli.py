@@ -674,7 +674,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     common = _system_options()
     p = sub.add_parser("run", parents=[common], help="integrate a system, print a summary, write files and pictures")
-    p.add_argument("--batch", type=int, default=None, metavar="B", help="B initial conditions around the default")
+    p.add_argument(
+        "--batch",
+        type=int,
+        default=None,
+        metavar="B",
+        help="B initial conditions around the default (element 0 is the default itself)",
+    )
     p.add_argument(
         "--spread",
         type=_nonneg_float,

@@ -14,7 +14,8 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from typing import Any
+from collections.abc import Callable
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -65,12 +66,28 @@ def save_trajectory(path: str | os.PathLike, traj: Trajectory, **metadata: Any) 
         arrays[_META_ARRAY + key] = arr
     arrays["metadata"] = np.asarray(json.dumps({"format": FORMAT_VERSION, "metadata": plain}, allow_nan=True))
 
+    atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> None:
+    """Call ``write(f)`` on a temporary file in the directory of ``path``, then rename it over ``path``.
+
+    Readers see the old file or the new one, never a partial one; on failure the temporary file is removed. The new
+    file gets the usual permissions (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``.
+    """
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=directory)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=directory)
     try:
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+            write(f)
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -7,14 +7,12 @@ switch the user's pyplot backend. GIFs are written with Pillow (no ffmpeg).
 
 from __future__ import annotations
 
-import io
 import os
-import tempfile
-from collections.abc import Callable
 
 import numpy as np
 
 from ._diagnostics import conservation, energies, point_positions, relative_energy_error
+from ._io import atomic_write
 from ._system import System
 
 _BATCH_STYLE = {"lw": 0.8, "alpha": 0.55}
@@ -23,20 +21,6 @@ _BATCH_STYLE = {"lw": 0.8, "alpha": 0.55}
 def _energy_color(b: int, B: int) -> str:
     # One run: energy in red; a batch: the same colour per element as in the coordinate panels.
     return "C3" if B == 1 else f"C{b % 10}"
-
-
-def _atomic_write(path, write: Callable[[io.BufferedWriter], None]) -> None:
-    path = os.fspath(path)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def _flat_batch(traj, max_curves: int):
@@ -83,9 +67,11 @@ def _uses_origin(links) -> bool:
     return any(-1 in pair for pair in links)
 
 
-def _mark_origin(ax, d: int, links) -> None:
+def _mark_origin(ax, d: int, links, lims) -> None:
     """The fixed origin: a pivot square when rods hang from it, else a faint cross (the sun, the nucleus, the axis
-    of a field sit there in the catalog's systems)."""
+    of a field sit there in the catalog's systems) when it lies inside the view."""
+    if not _uses_origin(links) and not all(lo <= 0.0 <= hi for lo, hi in lims):
+        return
     style = {"marker": "s", "color": "k", "ms": 5} if _uses_origin(links) else {"marker": "+", "color": "0.4", "ms": 9}
     ax.plot(*np.zeros((1, d)).T, ls="none", **style)
 
@@ -204,8 +190,9 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
         for link in links:
             ax_p.plot(*_link_xyz(final, link).T, color="k", lw=2.0)
         ax_p.plot(*final.T, "o", color="k", ms=6, ls="none")
-        _mark_origin(ax_p, d, links)
-        _set_limits(ax_p, _limits(P, _uses_origin(links)))
+        lims = _limits(P, _uses_origin(links))
+        _mark_origin(ax_p, d, links, lims)
+        _set_limits(ax_p, lims)
         _label_axes(ax_p, d)
         ax_p.set_title(f"paths of the points\n(final configuration in black{view})")
         if k <= 8:
@@ -214,7 +201,7 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
     name = getattr(system, "name", "") or "trajectory"
     fig.suptitle(title if title is not None else f"{name}: t = {t[0]:g} → {t[-1]:g}, {S} saved states")
     if path is not None:
-        _atomic_write(path, lambda f: fig.savefig(f, format=_format(path), dpi=dpi))
+        atomic_write(path, lambda f: fig.savefig(f, format=_format(path), dpi=dpi))
     return fig
 
 
@@ -263,13 +250,14 @@ def animate(
     fig = Figure(figsize=(size, size), dpi=dpi, layout="constrained")
     canvas = FigureCanvasAgg(fig)
     ax = fig.add_subplot(projection="3d" if d == 3 else None)
-    _set_limits(ax, _limits(P, _uses_origin(links)))
+    lims = _limits(P, _uses_origin(links))
+    _set_limits(ax, lims)
     _label_axes(ax, d)
     if d == 2:
         ax.grid(alpha=0.3)
     for j in range(k):
         ax.plot(*P[0, :, j].T, color=f"C{j % 10}", lw=0.7, alpha=0.3)
-    _mark_origin(ax, d, links)
+    _mark_origin(ax, d, links, lims)
 
     def line(**style):
         return ax.plot(*np.zeros((d, 0)), animated=True, **style)[0]
@@ -322,5 +310,5 @@ def animate(
     def write(f):
         images[0].save(f, format="GIF", save_all=True, append_images=images[1:], duration=duration, loop=0)
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
     return len(images)

@@ -193,6 +193,34 @@ def test_bad_arguments_give_one_line_and_status_2(capsys, tmp_path, argv, messag
     assert message in err and "Traceback" not in err
 
 
+def test_float32_run_leaves_the_callers_precision_alone(capsys, tmp_path):
+    # --float32 computes in float32 (the saved arrays say so) and restores the caller's jax_enable_x64 afterwards;
+    # the harmonic solution x = cos t (F = 0) is still met to float32 accuracy.
+    import jax
+
+    out_file = tmp_path / "f32.npz"
+    before = jax.config.jax_enable_x64
+    rc, _, err = cli(
+        capsys,
+        "run",
+        f"{USER}:driven_oscillator",
+        "--param",
+        "F=0",
+        "--steps",
+        100,
+        "--dt",
+        1e-2,
+        "--float32",
+        "--out",
+        out_file,
+    )
+    assert rc == 0, err
+    assert jax.config.jax_enable_x64 == before
+    traj, meta = jl.load_trajectory(out_file)
+    assert traj.q.dtype == np.float32 and meta["dtype"] == "float32"
+    np.testing.assert_allclose(traj.q[:, 0], np.cos(traj.t.astype(float)), atol=1e-5)
+
+
 def test_help_exits_zero(capsys):
     rc, out, _ = cli(capsys, "run", "--help")
     assert rc == 0 and "--batch" in out and "--animate" in out

@@ -100,6 +100,10 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["keep.npz"]
+    # The file has the permissions of any file the user creates (0o666 less the umask), not mkstemp's 0o600.
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
     # Overwriting succeeds and replaces the content.
     new = _random_traj(np.random.default_rng(5))
     jl.save_trajectory(path, new, run=3)
