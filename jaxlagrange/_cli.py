@@ -185,10 +185,6 @@ def _build(source: Source, params: dict):
     return system
 
 
-def _fmt(x) -> str:
-    return f"{x:.6g}" if isinstance(x, (float, np.floating)) else str(x)
-
-
 def _vector(x) -> str:
     return "[" + ", ".join(f"{float(v):.6g}" for v in np.ravel(x)) + "]"
 
@@ -399,22 +395,40 @@ def integrate(system, q0, qdot0, *, dt, steps, t0, method, save_every, progress:
 # Commands
 
 
+def _shown(value) -> str:
+    """A parameter value as one would type it after ``--param NAME=``: tuples as ``1,0.5,0.2``."""
+    if isinstance(value, (tuple, list)) or (hasattr(value, "shape") and np.ndim(value) >= 1):
+        return ",".join(_shown(v) for v in np.ravel(np.asarray(value)).tolist())
+    if hasattr(value, "shape"):
+        value = np.asarray(value).item()
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
 def _cmd_list(args) -> int:
     cat = _catalog()
     width = max((len(name) for name in cat), default=0)
-    for name in sorted(cat):
-        factory = cat[name]
+    for name, factory in cat.items():
         params, _ = _signature(factory)
+        used = {}
         try:
             system = factory()
+            used = dict(system.params)
             coords = ", ".join(system.coords) or f"{system.n} coordinates"
             extra = f", {system.m} constraint{'s' if system.m != 1 else ''}" if system.constraints is not None else ""
         except (ValueError, TypeError) as e:
             coords, extra = f"(cannot build with defaults: {e})", ""
-        shown = " ".join(
-            f"{k}={_fmt(v)}" if v is not inspect.Parameter.empty else f"{k}=<required>" for k, v in params.items()
-        )
-        print(f"{name:<{width}}  q = ({coords}){extra}  {shown}".rstrip())
+        shown = []
+        for k, default in params.items():
+            if default is inspect.Parameter.empty:
+                shown.append(f"{k}=<required>")
+            elif default is None:
+                # None means "the factory picks": show what it picked when it says (System.params), else "auto".
+                shown.append(f"{k}={_shown(used[k])}" if k in used else f"{k}=auto")
+            else:
+                shown.append(f"{k}={_shown(default)}")
+        print(f"{name:<{width}}  q = ({coords}){extra}  {' '.join(shown)}".rstrip())
     return 0
 
 
@@ -538,7 +552,7 @@ def _cmd_run(args) -> int:
         if constrained and "constraint surface" in str(e) and not args.project:
             raise CLIError(f"{e} On the command line: add --project.") from None
         raise
-    print(f"{system.name or source.name}: " + " ".join(f"{k}={_fmt(v)}" for k, v in system.params.items()))
+    print(f"{system.name or source.name}: " + " ".join(f"{k}={_shown(v)}" for k, v in system.params.items()))
     for line in _summary(system, traj, timing, args, batch):
         print(line)
     _write_outputs(
@@ -576,7 +590,7 @@ def _cmd_sweep(args) -> int:
         _check_param_name(name, source, known, var_kw)
         default = known.get(name, inspect.Parameter.empty)
         values = [v for v in text.split(",") if v.strip()]
-        if len(values) > 1:
+        if len(values) > 1 and not isinstance(default, (tuple, list)):  # a tuple parameter takes its commas
             if swept is not None:
                 raise CLIError(f"sweep one parameter at a time: both {swept[0]} and {name} have several values")
             if isinstance(default, (bool, int)) and not isinstance(default, float):
@@ -725,6 +739,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except SystemExit as e:  # --help and --version
         return e.code if isinstance(e.code, int) else 0
+    except BrokenPipeError:
+        # Output piped into a reader that stopped early (`| head`): finish quietly, as the Python docs advise.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
     except KeyboardInterrupt:
         print("jaxlagrange: interrupted", file=sys.stderr)
         return 130
