@@ -229,7 +229,6 @@ def _system_options() -> argparse.ArgumentParser:
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a parameter of the system (repeatable)")
     p.add_argument("--q0", nargs="+", metavar="X", help="initial coordinates (n numbers, spaces or commas)")
     p.add_argument("--qdot0", nargs="+", metavar="V", help="initial velocities (n numbers)")
-    p.add_argument("--project", action="store_true", help="project a given --q0/--qdot0 onto the constraints")
     p.add_argument("--dt", type=_positive_float, default=DEFAULT_DT, help=f"time step (default {DEFAULT_DT:g})")
     p.add_argument("--steps", type=_positive_int, default=DEFAULT_STEPS, help=f"steps (default {DEFAULT_STEPS})")
     p.add_argument("--t0", type=float, default=0.0, help="initial time (default 0)")
@@ -433,7 +432,7 @@ def _cmd_list(args) -> int:
 
 
 def _setup(args):
-    """Shared by run and sweep: the source, its fixed parameters, dt/steps checks and precision."""
+    """Shared by run and sweep: where the system comes from, and a ``save_every`` that divides ``--steps``."""
     source = _resolve_system(args.system)
     save_every = _check_save_every(args)
     return source, save_every
@@ -703,16 +702,29 @@ def build_parser() -> argparse.ArgumentParser:
         help="half-width of the uniform noise on q0 and qdot0 for --batch (default 0.01)",
     )
     p.add_argument("--seed", type=int, default=0, help="random seed for --batch (default 0)")
+    p.add_argument("--project", action="store_true", help="project a given --q0/--qdot0 onto the constraints")
     p.add_argument("--out", metavar="FILE.npz", help="write the trajectory and its metadata")
     p.add_argument("--plot", metavar="FILE.png", help="write a summary figure")
     p.add_argument("--animate", metavar="FILE.gif", help="write an animation")
     p.add_argument("--frames", type=_positive_int, default=100, help="frames in the animation (default 100)")
     bar = p.add_mutually_exclusive_group()
-    bar.add_argument("--progress", dest="progress", action="store_true", default=None, help="show a progress bar")
+    bar.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_true",
+        default=None,
+        help="show a progress bar (default: when stderr is a terminal)",
+    )
     bar.add_argument("--no-progress", dest="progress", action="store_false", help="never show a progress bar")
     p.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("sweep", parents=[common], help="run one system for several values of one parameter")
+    p = sub.add_parser(
+        "sweep",
+        parents=[common],
+        help="run one system for several values of one parameter",
+        description="Run SYSTEM once per value of one parameter given as --param NAME=V1,V2,... (the other --param"
+        " options are fixed), with jl.sweep, and print the final states.",
+    )
     p.add_argument("--out", metavar="FILE.npz", help="write the swept trajectories (q of shape (P, S, n))")
     p.set_defaults(func=_cmd_sweep)
     return parser
