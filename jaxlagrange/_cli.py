@@ -738,14 +738,10 @@ def main(argv: list[str] | None = None) -> int:
         x64 = not getattr(args, "float32", False)
         import jax
 
-        before = jax.config.jax_enable_x64
-        # The command is a program, not a library call: it computes in float64 unless asked not to, and puts the
-        # setting back so that an in-process caller's configuration is unchanged.
-        jax.config.update("jax_enable_x64", x64)
-        try:
+        # The command is a program, not a library call: it computes in float64 unless asked not to. The scoped
+        # context manager leaves the global configuration (and an in-process caller's setting) untouched.
+        with jax.enable_x64(x64):
             return args.func(args)
-        finally:
-            jax.config.update("jax_enable_x64", before)
     except (CLIError, ValueError) as e:
         print(f"jaxlagrange: error: {e}", file=sys.stderr)
         return 2
