@@ -103,7 +103,7 @@ def helium(*, m=1.0, q=-1.0, Q=2.0, q0=None, qdot0=None) -> jl.System:
 
     Composed from two electron Lagrangians and the coupling ``q² / |r₁ − r₂|``. Defaults are atomic units
     (``m = 1``, ``q = −1``, ``Q = 2``); the default state has the electrons on opposite, tilted near-circular
-    orbits, which the repulsion slowly distorts.
+    orbits, coupled by their repulsion.
     """
     name = "helium"
     p = {"m": param(name, "m", m, positive=True), "q": param(name, "q", q, nonzero=True), "Q": param(name, "Q", Q)}

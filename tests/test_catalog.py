@@ -403,8 +403,8 @@ def test_simulate_runs_with_both_methods(defaults, name):
             assert np.max(np.abs(c)) < 1e-10
     assert np.max(np.abs(rk4.q[-1] - rk4.q[0])) > 1e-2  # it moved
     scale = 1.0 + np.max(np.abs(rk4.qdot))
-    np.testing.assert_allclose(var.q, rk4.q, rtol=0, atol=1e-4 * scale)
-    np.testing.assert_allclose(var.qdot, rk4.qdot, rtol=0, atol=1e-3 * scale)
+    np.testing.assert_allclose(var.q, rk4.q, rtol=0, atol=2e-6 * scale)
+    np.testing.assert_allclose(var.qdot, rk4.qdot, rtol=0, atol=1e-5 * scale)
 
 
 def test_parameters_are_data_not_structure():
@@ -429,6 +429,21 @@ def test_parameters_are_data_not_structure():
         traces.clear()
         a1, a2 = acc(make(1.0)), acc(make(1.5))
         assert len(traces) == 1 and not np.allclose(a1, a2)
+
+
+def test_factories_accept_traced_parameters():
+    # Factories run inside jax.grad (as a jl.fit model does): ∂E/∂m₂ of the double pendulum's energy equals the
+    # closed form ½ (l₁² θ̇₁² + l₂² θ̇₂² + 2 l₁ l₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂) − g (l₁ cos θ₁ + l₂ cos θ₂).
+    th, w = (1.1, -0.6), (0.7, -0.4)
+    l1, l2, g = 1.2, 0.8, 9.7
+
+    def energy(m2):
+        system = systems.double_pendulum(m1=1.0, m2=m2, l1=l1, l2=l2, g=g, theta0=th, thetadot0=w)
+        return jl.energy(system)(system.q0, system.qdot0, 0.0)
+
+    dE = jax.jit(jax.grad(energy))(0.9)
+    T2 = 0.5 * (l1**2 * w[0] ** 2 + l2**2 * w[1] ** 2 + 2 * l1 * l2 * np.cos(th[0] - th[1]) * w[0] * w[1])
+    np.testing.assert_allclose(dE, T2 - g * (l1 * np.cos(th[0]) + l2 * np.cos(th[1])), rtol=1e-13)
 
 
 @pytest.mark.parametrize(
