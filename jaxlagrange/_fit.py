@@ -319,9 +319,11 @@ def fit(
             return tr.q, tr.qdot
 
         qs, vs = jax.vmap(one)(q0, v0, t0)  # (B·W, n_saves + 1, n)
-        take = lambda x: jnp.take_along_axis(  # noqa: E731
-            x.reshape(B, n_win, n_saves + 1, n), data["offsets"][None, :, :, None], axis=2
-        )
+
+        def take(x):  # the simulated states at the observation times of each window
+            x = x.reshape(B, n_win, n_saves + 1, n)
+            return jnp.take_along_axis(x, data["offsets"][None, :, :, None], axis=2)
+
         err = jnp.sum(data["w_q"] * (take(qs) - data["q"]) ** 2, axis=-1)
         if data["v"] is not None:
             err = err + jnp.sum(data["w_v"] * (take(vs) - data["v"]) ** 2, axis=-1)
