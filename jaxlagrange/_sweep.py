@@ -111,8 +111,8 @@ def sweep(
         dt_val = np.asarray(dt)
         if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
             raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-    if "check" in simulate_options:
-        simulate_options.pop("check")
+    # inside the sharded call the inputs are tracers, where simulate's value checks cannot run anyway
+    simulate_options.pop("check", None)
     P = _leading(params)
     q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
     dtype = jnp.result_type(q0, qdot0)
