@@ -202,7 +202,7 @@ def driven_pendulum_cartesian(*, m1=1.0, m2=1.0, l=1.0, g=9.81, A=0.2, omega=5.0
     """Pendulum with a driven support in Cartesian form, ``q = (x₁, y₁, x₂, y₂)``: the support (mass ``m₁``, so
     that every coordinate carries mass) is held on ``x₁ = A cos ωt``, ``y₁ = 0`` by time-dependent constraints.
     The bob's motion does not depend on ``m₁``; the multipliers give the driving and rail forces.
-    The default state is ``driven_pendulum``'s at ``t = 0``."""
+    The default state is ``driven_pendulum``'s at ``t = 0`` (simulate it from ``t0 = 0``)."""
     name = "driven_pendulum_cartesian"
     p = _driven_params(name, m1, m2, l, g, A, omega)
     l, A = p["l"], p["A"]

@@ -85,6 +85,7 @@ def double_pendulum_lagrangian(p, q, qdot, t):
     ``L = ½ (m₁ + m₂) l₁² θ̇₁² + ½ m₂ l₂² θ̇₂² + m₂ l₁ l₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂ + (m₁ + m₂) g l₁ cos θ₁ + m₂ g l₂ cos θ₂``.
 
     The seed's printed total writes ``½ (m₁ + m₂) l₁ θ̇₁²``: a typo for ``l₁²``, as its own ``T₁ + T₂`` shows.
+    (Its ``T₁ = ½ m₁ (ẋ₁² + ẋ₂²)`` likewise means ``½ m₁ (ẋ₁² + ẏ₁²)``.)
     """
     m1, m2, l1, l2, g = p["m1"], p["m2"], p["l1"], p["l2"], p["g"]
     th1, th2 = q[0], q[1]
