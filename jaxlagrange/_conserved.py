@@ -1,12 +1,11 @@
-"""Conserved quantities: the energy function (in ``_dynamics``), Noether charges and cyclic coordinates."""
+"""Conserved quantities: the energy function (in ``_dynamics``), Noether charges and cyclic coordinates
+(``_diagnostics`` holds the numerical tests behind the latter)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._dynamics import _t, momenta
 from ._system import resolve
@@ -28,20 +27,18 @@ def noether_charge(L: Callable, generator: Callable) -> Callable:
     return J
 
 
-def cyclic_coordinates(L: Callable, q, qdot, t=0.0, *, samples: int = 8, scale: float = 0.5, seed: int = 0, rtol=1e-10):
-    """Indices ``i`` of the coordinates that do not appear in ``L`` (``∂L/∂q^i = 0``), whose momenta ``p_i`` are
-    then conserved (absent forces and constraints that involve them).
+def cyclic_coordinates(
+    L: Callable, q, qdot, *, constraints=None, forces=None, velocity_constraints=None
+) -> tuple[int, ...]:
+    """Indices ``i`` of the coordinates whose momenta ``p_i = ∂L/∂q̇_i`` are conserved: ``∂L/∂q^i = 0`` (the
+    coordinate is cyclic) and no generalized or constraint force acts on it (``Q_i = 0``, ``∂C/∂q^i = 0``,
+    ``∂D/∂q̇^i = 0``). A System's own constraints and forces are used by default.
 
-    Decided numerically on concrete inputs: ``∂L/∂q^i`` must vanish, relative to the size of ``∂L/∂q``, at
-    ``samples`` random states spread by ``scale`` around ``(q, q̇)``.
+    Decided numerically on concrete inputs: the derivatives must vanish to rounding at a few random states near
+    ``(q, q̇)``.
     """
-    L, _, _ = resolve(L)
-    q = np.asarray(q, dtype=float)
-    qdot = np.asarray(qdot, dtype=float)
-    rng = np.random.default_rng(seed)
-    qs = q + scale * rng.standard_normal((samples, q.size))
-    vs = qdot + scale * rng.standard_normal((samples, q.size))
-    Lq = np.abs(np.asarray(jax.vmap(jax.grad(L, argnums=0), (0, 0, None))(jnp.asarray(qs), jnp.asarray(vs), t)))
-    Lv = np.abs(np.asarray(jax.vmap(jax.grad(L, argnums=1), (0, 0, None))(jnp.asarray(qs), jnp.asarray(vs), t)))
-    size = max(Lq.max(), Lv.max(), np.finfo(Lq.dtype).tiny)
-    return tuple(int(i) for i in np.flatnonzero(np.all(Lq <= rtol * size, axis=0)))
+    from ._diagnostics import conservation
+
+    return conservation(
+        L, q, qdot, constraints=constraints, forces=forces, velocity_constraints=velocity_constraints
+    ).cyclic

@@ -7,6 +7,9 @@ Noether's theorem in the seed's notation: with ``d/dt ∂L/∂q̇ − ∂L/∂q 
 - the momentum ``p_i = ∂L/∂q̇_i`` of a cyclic coordinate obeys ``ṗ_i = ∂L/∂q_i + Q_i + λ^α ∂C_α/∂q_i``, so it is
   conserved when all three vanish identically.
 
+Velocity constraints ``D(q, q̇, t) = A(q, t) q̇ + a(q, t) = 0`` add the force ``λ^β ∂D_β/∂q̇``: its power
+``λ·A q̇ = −λ·a`` vanishes when ``a = D(q, 0, t) = 0``, and it acts on ``q_i`` unless ``∂D/∂q̇_i = 0``.
+
 "Identically" is tested at a few random states near the system's default state: autodiff of an expression that
 does not involve ``t`` (or ``q_i``) gives zero to rounding.
 """
@@ -21,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import energy, momenta
-from ._system import resolve
+from ._system import resolve, resolve_velocity
 
 _PROBES = 5
 _RTOL = 1e-9
@@ -45,9 +48,10 @@ def _probe_states(q0, qdot0, seed: int = 0):
     return q, v, t
 
 
-def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None) -> Conservation:
+def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None, velocity_constraints=None) -> Conservation:
     """Which of energy and the cyclic momenta ``L`` conserves, tested at random states near ``(q0, q̇0)``."""
     L, C, Q = resolve(L, constraints, forces)
+    D = resolve_velocity(L, velocity_constraints)
     dtype = jnp.result_type(jnp.asarray(q0), jnp.asarray(qdot0), float)
     q, v, t = (jnp.asarray(x, dtype) for x in _probe_states(q0, qdot0))
     n = q.shape[-1]
@@ -60,6 +64,8 @@ def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None) -> Co
         if C is not None:
             Cq, Ct = jax.jacfwd(C, argnums=(0, 1))(q, t)
             out.update(Cq=Cq, Ct=Ct, C=C(q, t))
+        if D is not None:
+            out.update(Dv=jax.jacfwd(D, argnums=1)(q, v, t), D0=D(q, jnp.zeros_like(v), t))
         return out
 
     r = jax.tree_util.tree_map(np.asarray, jax.jit(jax.vmap(probe))(q, v, t))
@@ -77,12 +83,16 @@ def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None) -> Co
         why.append("forces act")
     if "Ct" in r and np.max(np.abs(r["Ct"])) > _RTOL * (1.0 + np.max(np.abs(r["Cq"])) + np.max(np.abs(r["C"]))):
         why.append("constraints depend on t")
+    if "D0" in r and np.max(np.abs(r["D0"])) > _RTOL * (1.0 + np.max(np.abs(r["Dv"]))):
+        why.append("velocity constraints do work")
 
     free = np.max(np.abs(r["Lq"]), axis=0) <= tol
     if "Q" in r:
         free &= np.max(np.abs(r["Q"]), axis=0) <= tol
     if "Cq" in r:
         free &= np.max(np.abs(r["Cq"]), axis=(0, 1)) <= _RTOL * (1.0 + np.max(np.abs(r["Cq"])))
+    if "Dv" in r:
+        free &= np.max(np.abs(r["Dv"]), axis=(0, 1)) <= _RTOL * (1.0 + np.max(np.abs(r["Dv"])))
     return Conservation(not why, ", ".join(why), tuple(int(i) for i in np.flatnonzero(free[:n])))
 
 

@@ -5,7 +5,8 @@
 - ``pendulums``: plane, damped, double, sliding-support, driven-support and spherical pendulums, the N-link chain,
   all in generalized coordinates (angles);
 - ``cartesian``: the constrained Cartesian twins of the pendulums, with Lagrange multipliers;
-- ``em``: a charged particle in an electromagnetic field, with gauge transformations.
+- ``em``: a charged particle in an electromagnetic field, with gauge transformations;
+- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed.
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
 conditions. Physical parameters are data (a new value does not recompile a simulation).
@@ -19,6 +20,7 @@ from . import cartesian as cartesian
 from . import central as central
 from . import em as em
 from . import free as free
+from . import nonholonomic as nonholonomic
 from . import pendulums as pendulums
 from .cartesian import double_pendulum_cartesian as double_pendulum_cartesian
 from .cartesian import driven_pendulum_cartesian as driven_pendulum_cartesian
@@ -32,6 +34,8 @@ from .em import gauge_transform as gauge_transform
 from .free import free_particle as free_particle
 from .free import free_particle_cylindrical as free_particle_cylindrical
 from .free import free_particle_spherical as free_particle_spherical
+from .nonholonomic import knife_edge as knife_edge
+from .nonholonomic import rolling_disk as rolling_disk
 from .pendulums import chain as chain
 from .pendulums import damped_pendulum as damped_pendulum
 from .pendulums import double_pendulum as double_pendulum
@@ -59,6 +63,8 @@ _CATALOG: dict[str, Callable] = {
     "double_pendulum_cartesian": double_pendulum_cartesian,
     "sliding_pendulum_cartesian": sliding_pendulum_cartesian,
     "driven_pendulum_cartesian": driven_pendulum_cartesian,
+    "knife_edge": knife_edge,
+    "rolling_disk": rolling_disk,
 }
 
 

@@ -16,6 +16,11 @@ def kepler_cylindrical(q, v, t):
 def test_cyclic_coordinate_found_and_its_momentum_conserved():
     q0, v0 = jnp.array([1.0, 0.0, 0.2]), jnp.array([0.1, 0.9, 0.0])
     assert jl.cyclic_coordinates(kepler_cylindrical, q0, v0) == (1,)
+    # the rolling constraint acts on x and y, and phi: only the heading keeps its momentum
+    import systems
+
+    disk = systems.catalog()["rolling_disk"]()
+    assert jl.cyclic_coordinates(disk, disk.q0, disk.qdot0) == (2,)
     tr = jl.simulate(kepler_cylindrical, q0, v0, dt=1e-3, steps=3000, save_every=300)
     p_theta = tr.q[:, 0] ** 2 * tr.qdot[:, 1]  # closed form m ρ² θ̇
     np.testing.assert_allclose(p_theta, p_theta[0], rtol=1e-9)
