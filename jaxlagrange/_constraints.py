@@ -13,8 +13,9 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import _t, el_terms
-from ._linalg import cho_solve, cholesky
+from ._dynamics import _el_entries, _t, el_terms, use_entries
+from ._linalg import cho_solve, cholesky, ldl_solve_entries
+from ._scalarize import scalarize
 from ._system import resolve, resolve_velocity
 
 
@@ -54,9 +55,78 @@ def stacked_terms(C, D, q, qdot, t):
     return A, d, b
 
 
+def _dot(xs, ys):
+    out = xs[0] * ys[0]
+    for x, y in zip(xs[1:], ys[1:]):
+        out = out + x * y
+    return out
+
+
+def _constraint_entries(C, D, q, qdot, t):
+    """``(c, A, d, b)``: the values ``c = C(q, t)`` and the ``(A, d, b)`` of ``stacked_terms``, as lists of scalars
+    (rows of ``A``), by forward mode on the scalarized constraints (``scalarize``): column ``i`` of ``J = ∂C/∂q``
+    is a ``jvp`` in the scalar ``q_i`` alone, as in ``_el_entries``."""
+    n = q.shape[-1]
+    qs = [q[i] for i in range(n)]
+    vs = [qdot[i] for i in range(n)]
+    one = jnp.ones((), q.dtype)
+    one_t = jnp.ones_like(t)
+    c, A, d, b = [], [], [], []
+
+    def put(xs, i, x):
+        return xs[:i] + [x] + xs[i + 1 :]
+
+    if C is not None:
+        Cg = scalarize(C, q, t)
+
+        def Cs(qs_, t_):
+            return list(Cg(qs_, t_)[0])
+
+        cols = [jax.jvp(lambda x, i=i: Cs(put(qs, i, x), t), (qs[i],), (one,))[1] for i in range(n)]
+        A += [[cols[i][a] for i in range(n)] for a in range(len(cols[0]))]
+
+        def cdot(qs_, t_):
+            return jax.jvp(Cs, (qs_, t_), (vs, one_t))[1]
+
+        c += Cs(qs, t)
+        cd, bb = jax.jvp(cdot, (qs, t), (vs, one_t))
+        d += cd
+        b += bb
+    if D is not None:
+        Dg = scalarize(D, q, qdot, t)
+
+        def Ds(qs_, vs_, t_):
+            return list(Dg(qs_, vs_, t_)[0])
+
+        cols = [jax.jvp(lambda x, i=i: Ds(qs, put(vs, i, x), t), (vs[i],), (one,))[1] for i in range(n)]
+        A += [[cols[i][a] for i in range(n)] for a in range(len(cols[0]))]
+        dd, bb = jax.jvp(lambda qs_, t_: Ds(qs_, vs, t_), (qs, t), (vs, one_t))
+        d += dd
+        b += bb
+    return c, A, d, b
+
+
 def constrained_accelerations(L, C, forces, q, qdot, t, D=None):
     """``(q̈, λ)`` solving ``M q̈ = f + Aᵀλ``, ``A q̈ + b = 0``, with ``A = J`` (and the velocity-constraint rows
-    ``∂D/∂q̇`` below it when ``D`` is given)."""
+    ``∂D/∂q̇`` below it when ``D`` is given).
+
+    With ``a₀ = M⁻¹ f`` and ``Y = M⁻¹ Aᵀ``: ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``. For small ``n`` every
+    quantity is kept as scalar entries (``_el_entries``, ``ldl_solve_entries``) so that XLA fuses the whole
+    computation into one loop over the batch; otherwise the same equations on arrays with Cholesky solves.
+    (The choice is ``use_entries``.)
+    """
+    t = _t(t, q)
+    n = q.shape[-1]
+    if use_entries(L, q, qdot, t):
+        M, f = _el_entries(L, forces, q, qdot, t)
+        _, A, _, b = _constraint_entries(C, D, q, qdot, t)
+        m = len(A)
+        a0, *Y = ldl_solve_entries(M, [f] + A)
+        S = [[_dot(A[a], Y[c]) for c in range(m)] for a in range(m)]
+        r = [-(_dot(A[a], a0) + b[a]) for a in range(m)]
+        (lam,) = ldl_solve_entries(S, [r])
+        qdd = [a0[i] + _dot([Y[a][i] for a in range(m)], lam) for i in range(n)]
+        return jnp.stack(qdd), jnp.stack(lam)
     M, f = el_terms(L, forces, q, qdot, t)
     J, _, b = stacked_terms(C, D, q, qdot, t)
     Lc = cholesky(M)

@@ -6,12 +6,14 @@ forces ``Q`` entering ``d/dt ∂L/∂q̇ − ∂L/∂q = Q``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
 
-from ._linalg import cho_solve, cholesky
+from ._linalg import cho_solve, cholesky, ldl_solve_entries
+from ._scalarize import scalarize
 from ._system import resolve, resolve_velocity
 
 
@@ -72,16 +74,101 @@ def euler_lagrange_residual(L: Callable, forces: Callable | None = None) -> Call
     return r
 
 
+# The Euler–Lagrange terms are built on scalar entries (``_el_entries``, fast at run time: one fused loop) when
+# ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is about ``K n (n + 3) / 2`` scalar
+# operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time grows faster than linearly in it.
+# Beyond, one ``linearize`` and array solves, whose trace and compile time grow slowly with ``n``.
+_ENTRIES_MAX = 6
+_ENTRIES_BUDGET = 400
+
+
+def _jaxpr_size(jaxpr) -> int:
+    """Scalar operations of a jaxpr: the entries of every equation's outputs, calls included."""
+    k = 0
+    for eqn in jaxpr.eqns:
+        sub = eqn.params.get("jaxpr")
+        if sub is not None and hasattr(sub, "jaxpr"):
+            k += _jaxpr_size(sub.jaxpr)
+            continue
+        k += sum(math.prod(getattr(v.aval, "shape", ())) for v in eqn.outvars)
+    return k
+
+
+def use_entries(L: Callable, q, qdot, t) -> bool:
+    """Whether the scalar-entry route fits (see ``_ENTRIES_BUDGET``); decided at trace time from ``L``'s jaxpr."""
+    n = q.shape[-1]
+    if n > _ENTRIES_MAX:
+        return False
+    size = _jaxpr_size(jax.make_jaxpr(L)(q, qdot, _t(t, q)).jaxpr)
+    return size * n * (n + 3) // 2 <= _ENTRIES_BUDGET
+
+
+def _scalar_lagrangian(L, q, qdot, t):
+    """The coordinates as lists of scalars, and ``L`` as a function of such lists (``scalarize``)."""
+    n = q.shape[-1]
+    g = scalarize(L, q, qdot, t)
+
+    def Ls(qs, vs, t_):
+        return g(qs, vs, t_)[0][()]
+
+    return [q[i] for i in range(n)], [qdot[i] for i in range(n)], Ls
+
+
+def _put(xs, i, x):
+    return xs[:i] + [x] + xs[i + 1 :]
+
+
+def _el_entries(L: Callable, forces: Callable | None, q, qdot, t, *, mass_only: bool = False):
+    """``(M, f)`` of ``M q̈ = f`` as a nested list and a list of scalars, by forward mode on the scalarized ``L``.
+
+    With ``p_i = ∂L/∂q̇_i`` (a ``jvp`` in the scalar ``q̇_i`` alone), ``M_ij = ∂p_i/∂q̇_j`` is a ``jvp`` in ``q̇_j``,
+    and ``f_i = ∂L/∂q_i − (∂p_i/∂q) q̇ − ∂p_i/∂t + Q_i`` takes one ``jvp`` along ``(q̇, 1)``. On scalars JAX's
+    symbolic zeros drop every term that does not depend on the differentiated coordinate, and the traced program
+    is straight-line elementwise code that XLA fuses with the solve into one loop over the batch. (Forward mode
+    only: tracing reverse mode costs far more per primitive.) ``M[i][j]`` and ``M[j][i]`` are the same object.
+    """
+    qs, vs, Ls = _scalar_lagrangian(L, q, qdot, t)
+    n = len(qs)
+    one = jnp.ones((), q.dtype)
+
+    def p(i, qs_, vs_, t_):
+        return jax.jvp(lambda x: Ls(qs_, _put(vs_, i, x), t_), (vs_[i],), (one,))[1]
+
+    M = [[None] * n for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1):
+            M[i][j] = M[j][i] = jax.jvp(lambda x, i=i, j=j: p(i, qs, _put(vs, j, x), t), (vs[j],), (one,))[1]
+    if mass_only:
+        return M, None
+    Lq = [jax.jvp(lambda x, i=i: Ls(_put(qs, i, x), vs, t), (qs[i],), (one,))[1] for i in range(n)]
+    one_t = jnp.ones_like(t)
+    dp = [jax.jvp(lambda q_, t_, i=i: p(i, q_, vs, t_), (qs, t), (vs, one_t))[1] for i in range(n)]
+    f = [Lq[i] - dp[i] for i in range(n)]
+    if forces is not None:
+        Q = scalarize(lambda a, b, c: jnp.asarray(forces(a, b, c), dtype=q.dtype), q, qdot, t)(qs, vs, t)[0]
+        f = [f[i] + Q[i] for i in range(n)]
+    return M, f
+
+
+def _mass_entries(L: Callable, q, qdot, t):
+    """``M_ij = ∂²L/∂q̇_i∂q̇_j`` as a nested list of scalars (see ``_el_entries``)."""
+    return _el_entries(L, None, q, qdot, t, mass_only=True)[0]
+
+
 def el_terms(L: Callable, forces: Callable | None, q, qdot, t):
     """``(M, f)`` with ``M q̈ = f`` the Euler–Lagrange equations:
     ``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q``.
 
-    One ``linearize`` of ``(∂L/∂q, ∂L/∂q̇)`` gives both: its tangent along ``(0, eᵢ, 0)`` is the column ``i`` of
-    ``M`` and along ``(q̇, 0, 1)`` it is the Coriolis and explicit-time term, so the primal is computed once.
+    For small programs (``use_entries``) the entries come from ``_el_entries``. Beyond, one ``linearize`` of ``∂L/∂q̇`` gives
+    both: its tangent along ``(0, eᵢ, 0)`` is the column ``i`` of ``M`` and along ``(q̇, 0, 1)`` it is the Coriolis
+    and explicit-time term, so the primal is computed once.
     """
     t = _t(t, q)
     n = q.shape[-1]
-    p_of = lambda q_, v_, t_: jax.grad(L, argnums=1)(q_, v_, t_)  # noqa: E731
+    if use_entries(L, q, qdot, t):
+        M, f = _el_entries(L, forces, q, qdot, t)
+        return jnp.stack([jnp.stack(row) for row in M]), jnp.stack(f)
+    p_of = lambda q_, v_, t_: jax.grad(L, argnums=1)(q_, v_, t_)
     Lq = jax.grad(L, argnums=0)(q, qdot, t)
     _, lin = jax.linearize(p_of, q, qdot, t)
     eye = jnp.eye(n, dtype=q.dtype)
@@ -93,6 +180,20 @@ def el_terms(L: Callable, forces: Callable | None, q, qdot, t):
     M = 0.5 * (M + M.T)
     f = Lq - cols[n] + _force(forces, q, qdot, t)
     return M, f
+
+
+def el_accelerations(L: Callable, forces: Callable | None, q, qdot, t):
+    """``q̈ = M⁻¹ f`` with ``(M, f)`` from ``el_terms``: the unconstrained hot path of every integrator.
+
+    For small ``n`` the solve runs on the entries (``ldl_solve_entries``), so derivatives and solve stay one
+    fused elementwise computation; otherwise a Cholesky solve on arrays.
+    """
+    t = _t(t, q)
+    if use_entries(L, q, qdot, t):
+        M, f = _el_entries(L, forces, q, qdot, t)
+        return jnp.stack(ldl_solve_entries(M, [f])[0])
+    M, f = el_terms(L, forces, q, qdot, t)
+    return cho_solve(cholesky(M), f)
 
 
 def accelerations(

@@ -16,6 +16,47 @@ from jax import lax
 _UNROLL = 8
 
 
+def ldl_solve_entries(A, rhs):
+    """Solve ``A x = b`` for every ``b`` in ``rhs``, with ``A`` symmetric positive definite given entry by entry.
+
+    ``A`` is an ``n × n`` nested list of scalars (only the lower triangle ``A[i][j]``, ``j ≤ i``, is read) and
+    ``rhs`` a list of right-hand sides, each a list of ``n`` scalars; returns the solutions as lists of scalars.
+    This is the engine's hot path for small ``n``: the factorization ``A = U D Uᵀ`` (``U`` unit lower triangular,
+    ``D`` diagonal) needs no square roots and only the ``n`` reciprocals ``1/Dⱼ``, and working on scalars keeps the
+    whole computation one elementwise expression, which XLA fuses into a single loop over the batch (building
+    the ``(n, n)`` array in between makes XLA materialize it and evaluate its entries several times).
+    """
+    n = len(A)
+    U = [[None] * n for _ in range(n)]
+    D, R = [None] * n, [None] * n
+    for j in range(n):
+        W = [U[j][k] * D[k] for k in range(j)]  # row j of U D
+        s = A[j][j]
+        for k in range(j):
+            s = s - W[k] * U[j][k]
+        D[j] = s
+        R[j] = 1 / s
+        for i in range(j + 1, n):
+            s = A[i][j]
+            for k in range(j):
+                s = s - U[i][k] * W[k]
+            U[i][j] = s * R[j]
+    out = []
+    for b in rhs:
+        y = list(b)
+        for i in range(n):
+            for k in range(i):
+                y[i] = y[i] - U[i][k] * y[k]
+        x = [None] * n
+        for i in reversed(range(n)):
+            s = y[i] * R[i]
+            for k in range(i + 1, n):
+                s = s - U[k][i] * x[k]
+            x[i] = s
+        out.append(x)
+    return out
+
+
 def cholesky(A: jax.Array) -> jax.Array:
     """Lower-triangular ``Lc`` with ``A = Lc Lcᵀ`` for a symmetric positive definite ``A`` of shape ``(n, n)``.
 
@@ -36,9 +77,7 @@ def cholesky(A: jax.Array) -> jax.Array:
                 for k in range(j):
                     s = s - Lc[i][k] * Lc[j][k]
                 Lc[i][j] = s / d
-        return jnp.stack(
-            [jnp.stack([Lc[i][j] if j <= i else zero for j in range(n)]) for i in range(n)]
-        )
+        return jnp.stack([jnp.stack([Lc[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
 
     rows = jnp.arange(n)
 
