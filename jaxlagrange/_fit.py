@@ -46,10 +46,17 @@ class FitResult(NamedTuple):
     initial_states: Trajectory
 
 
-def default_optimizer(steps: int, learning_rate: float = 0.05) -> optax.GradientTransformation:
-    """Adam after global-norm clipping, with a cosine decay of the step size from ``learning_rate`` to
-    ``learning_rate · 10⁻³`` over ``steps`` (and a short warm-up): large steps while far from the optimum, fine
-    ones at the end so the parameters settle to the precision the data allows."""
+def default_optimizer() -> optax.GradientTransformationExtraArgs:
+    """L-BFGS with a backtracking (Armijo) line search: the loss is a deterministic sum of squares, smooth in the
+    parameters, where a quasi-Newton method converges in tens of steps where first-order methods need thousands.
+    The line search evaluates only the loss, so it adds forward simulations and no extra reverse pass."""
+    return optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
+
+
+def adam_optimizer(steps: int, learning_rate: float = 0.05) -> optax.GradientTransformation:
+    """Adam after global-norm clipping, with a warm-up and a cosine decay of the step size from ``learning_rate``
+    to ``learning_rate · 10⁻³`` over ``steps``: large steps while far from the optimum, fine ones at the end. Robust
+    for many parameters (a neural-network term), but needs many steps to reach the precision the data allows."""
     schedule = optax.warmup_cosine_decay_schedule(
         init_value=0.1 * learning_rate,
         peak_value=learning_rate,
@@ -158,8 +165,8 @@ def fit(
     observed: Trajectory,
     *,
     dt,
-    optimizer: optax.GradientTransformation | None = None,
-    steps: int = 1000,
+    optimizer: optax.GradientTransformation | str | None = None,
+    steps: int = 200,
     method="rk4",
     window: int | None = 10,
     weights=None,
@@ -188,10 +195,10 @@ def fit(
       observed: ``jl.Trajectory`` with ``t (S,)``, ``q (..., S, n)`` and ``qdot (..., S, n)`` or ``None``. Leading
         axes are several trajectories of the same system (the same ``t``).
       dt: the integration step; every observation time must be ``t[0] + k·dt`` for an integer ``k``.
-      optimizer: an optax transformation (it may use the extra ``value``, ``grad`` and ``value_fn`` arguments, as
-        ``optax.lbfgs`` does); default ``default_optimizer(steps, learning_rate)``, Adam with clipping and a cosine
-        schedule.
-      steps: optimizer steps.
+      optimizer: ``None`` (default) for ``default_optimizer()``, L-BFGS with a backtracking line search;
+        ``"adam"`` for ``adam_optimizer(steps, learning_rate)``, Adam with clipping and a cosine schedule; or any
+        optax transformation (it may use the extra ``value``, ``grad`` and ``value_fn`` arguments).
+      steps: optimizer steps (L-BFGS typically converges in 10–50 on these problems; Adam needs hundreds).
       method: integrator, as in ``jl.simulate``.
       window: observation intervals per shooting window; ``None`` for a single window (single shooting).
       weights: ``(w_q, w_qdot)``, scalars or ``(n,)``; default ``(1, 1)``, or ``(1, 0)`` without ``observed.qdot``.
@@ -203,7 +210,7 @@ def fit(
         ``None``.
       positive: ``True``, or a pytree of bools like ``params0`` (a prefix is enough): those leaves are fitted as
         ``exp(u)``, so they stay positive and move by relative steps. Their initial values must be positive.
-      learning_rate: peak step size of the default optimizer (in units of the parameters, or of their log).
+      learning_rate: peak step size of ``"adam"`` (in units of the parameters, or of their log).
       progress: print the loss every ``log_every`` steps (default ``steps // 10``).
       callback: ``callback(step, loss, params)`` every ``log_every`` steps; returning ``True`` stops the fit.
       simulate_options: passed to ``jl.simulate`` (``constraints``, ``forces``, ``checkpoint``, ...).
@@ -331,7 +338,11 @@ def fit(
         return jnp.sum(err * m) / (B * jnp.sum(m))
 
     if optimizer is None:
-        optimizer = default_optimizer(steps, learning_rate)
+        optimizer = default_optimizer()
+    elif optimizer == "adam":
+        optimizer = adam_optimizer(steps, learning_rate)
+    elif isinstance(optimizer, str):
+        raise ValueError(f"optimizer must be None, 'adam' or an optax transformation, got {optimizer!r}")
     opt = optax.with_extra_args_support(optimizer)
     value_and_grad = jax.value_and_grad(objective)
     every = log_every if log_every is not None else max(1, steps // 10)
@@ -341,18 +352,25 @@ def fit(
 
     @jax.jit
     def run(theta, opt_state, data, count):
+        # count + 1 evaluations and count updates: the last evaluation gives the loss and gradient at the final
+        # parameters. One value_and_grad in the loop body, so the reverse pass is compiled once.
         def body(i, carry):
-            theta, opt_state, losses = carry
+            theta, opt_state, losses, _, _ = carry
             loss, g = value_and_grad(theta, data)
-            updates, opt_state = opt.update(
-                g, opt_state, theta, value=loss, grad=g, value_fn=lambda th: objective(th, data)
-            )
-            theta = optax.apply_updates(theta, updates)
-            return theta, opt_state, losses.at[i].set(loss)
+            losses = losses.at[i].set(loss, mode="drop")
 
-        losses = jnp.full((chunk,), jnp.nan, dtype)
-        theta, opt_state, losses = jax.lax.fori_loop(0, count, body, (theta, opt_state, losses))
-        loss, g = value_and_grad(theta, data)
+            def update(theta, opt_state):
+                updates, opt_state = opt.update(
+                    g, opt_state, theta, value=loss, grad=g, value_fn=lambda th: objective(th, data)
+                )
+                return optax.apply_updates(theta, updates), opt_state
+
+            theta, opt_state = jax.lax.cond(i < count, update, lambda *a: a, theta, opt_state)
+            return theta, opt_state, losses, loss, g
+
+        zero_g = jax.tree_util.tree_map(jnp.zeros_like, theta)
+        init = (theta, opt_state, jnp.full((chunk,), jnp.nan, dtype), jnp.zeros((), dtype), zero_g)
+        theta, opt_state, losses, loss, g = jax.lax.fori_loop(0, count + 1, body, init)
         return theta, opt_state, losses, loss, g
 
     theta = theta0
