@@ -1,14 +1,15 @@
-"""The ``jaxlagrange`` command: list the catalog, run a system, sweep a parameter.
+"""The ``jaxlagrange`` command: list the catalog, run a system, sweep a parameter, fit parameters to data.
 
     jaxlagrange list
     jaxlagrange run double_pendulum --plot dp.png --animate dp.gif
     jaxlagrange run my_system.py:make --param g=3.7 --batch 64 --steps 20000 --out run.npz
     jaxlagrange sweep plane_pendulum --param l=0.5,1,2 --steps 5000
+    jaxlagrange fit plane_pendulum --data run.npz --fit l --param l=1 --steps 300 --out fit.json --plot fit.png
 
-Every subcommand is a function ``_cmd_<name>(args) -> int`` registered in ``build_parser``; a new one (``fit``)
-adds a subparser that reuses the ``_system_options`` parent and ``_resolve_system``. Bad input ends in one line on
-stderr and exit status 2, never a traceback: errors raised here (``CLIError``) and the library's ``ValueError``s
-both go that way.
+Every subcommand is a function ``_cmd_<name>(args) -> int`` registered in ``build_parser``; ``run`` and ``sweep``
+share the ``_system_options`` parent, and every command finds its system with ``_resolve_system``. Bad input ends
+in one line on stderr and exit status 2, never a traceback: errors raised here (``CLIError``) and the library's
+``ValueError``s both go that way.
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ import argparse
 import difflib
 import importlib.util
 import inspect
+import json
 import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -672,6 +675,369 @@ def _cmd_sweep(args) -> int:
 
 
 # ----------------------------------------------------------------------------------------------------------------
+# fit: parameters from a measured (or simulated) trajectory
+
+
+def _load_data(path: str):
+    """``(Trajectory, metadata)`` from ``path``: a file of ``run --out`` / ``jl.save_trajectory``, or any ``.npz``
+    holding ``t (S,)`` and ``q (..., S, n)`` (``qdot`` optional: measured positions alone are enough)."""
+    import jaxlagrange as jl
+
+    if not os.path.isfile(path):
+        raise CLIError(f"cannot read data file {path!r}: no such file")
+    with open(path, "rb") as f:
+        magic = f.read(6)
+    if not (magic.startswith(b"PK") or magic == b"\x93NUMPY"):
+        # np.load would blame pickled data for any other file
+        raise CLIError(f"cannot read data file {path!r}: not an .npz archive")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise CLIError(f"cannot read data file {path!r}: {e}") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise CLIError(f"{path!r} holds a single array, not an .npz archive with arrays t and q")
+    with archive:
+        files = set(archive.files)
+        missing = [k for k in ("t", "q") if k not in files]
+        if missing:
+            have = ", ".join(sorted(files)) or "nothing"
+            raise CLIError(
+                f"{path!r} has no array {' or '.join(missing)} (it holds {have}): fit needs t (S,) and q (..., S, n),"
+                " as written by 'jaxlagrange run --out'"
+            )
+        complete = {"t", "q", "qdot", "metadata"} <= files
+        arrays = {k: archive[k] for k in ("t", "q", "qdot") if k in files}
+    if complete:
+        traj, meta = jl.load_trajectory(path)
+    else:
+        traj, meta = jl.Trajectory(arrays["t"], arrays["q"], arrays.get("qdot")), {}
+    t, q = np.asarray(traj.t), np.asarray(traj.q)
+    if t.ndim != 1 or t.size < 2:
+        raise CLIError(f"t in {path!r} must have shape (S,) with S >= 2 observation times, got shape {t.shape}")
+    if q.ndim < 2 or q.shape[-2] != t.size:
+        raise CLIError(f"q in {path!r} must have shape (..., S, n) with S = {t.size} (the length of t), got {q.shape}")
+    if "swept" in meta:
+        raise CLIError(
+            f"{path!r} is a sweep over {meta['swept']}: its trajectories come from different parameter values, and"
+            " fit needs trajectories of one system"
+        )
+    return traj, meta
+
+
+def _fit_dt(traj, meta: dict, given: float | None, path: str) -> float:
+    """The integration step of the fit: ``--dt``, else the data file's own step (so a synthetic run is refitted
+    with the discretization that made it), else the smallest spacing of ``t``. Every observation time must be
+    ``t[0] + k·dt`` for an integer ``k``."""
+    t = np.asarray(traj.t, dtype=float)
+    if np.any(np.diff(t) <= 0) or not np.all(np.isfinite(t)):
+        raise CLIError(f"the times t in {path!r} must be finite and strictly increasing")
+    file_dt = meta.get("dt")
+    if given is not None:
+        dt, what = float(given), "--dt"
+    elif isinstance(file_dt, (int, float)) and not isinstance(file_dt, bool) and file_dt > 0:
+        dt, what = float(file_dt), "the data file's step"
+    else:
+        dt, what = float(np.min(np.diff(t))), "the smallest spacing of t"
+    k = (t - t[0]) / dt
+    off = np.abs(k - np.rint(k)) > 1e-6 * np.maximum(1.0, np.abs(k))
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise CLIError(
+            f"the observation times in {path!r} are not on a grid of dt = {dt:g} ({what}): t[{i}] = {t[i]:g} is"
+            f" {k[i]:.6g} steps after t[0]; pass --dt so that every interval is a whole number of steps"
+        )
+    return dt
+
+
+def _fit_start(name: str, text: str | None, default: Any):
+    """The starting value of a fitted parameter: a float, or a float array for a tuple parameter."""
+    if isinstance(default, (bool, str)):
+        kind = "a switch" if isinstance(default, bool) else "a string parameter"
+        raise CLIError(f"cannot fit {name}: it is {kind}")
+    if isinstance(default, int):
+        raise CLIError(f"cannot fit {name}: it is an integer parameter and sets the system's shape")
+    if text is not None:
+        value = _convert(name, text, default)
+    elif default is None or default is inspect.Parameter.empty:
+        raise CLIError(f"{name} has no default value to start the fit from: give one with --param {name}=VALUE")
+    else:
+        value = default
+    if isinstance(value, (tuple, list)):
+        if not value or any(isinstance(v, (bool, str)) or not isinstance(v, (int, float)) for v in value):
+            raise CLIError(f"cannot fit {name}={_shown(value)}: a fitted parameter needs numbers")
+        return np.asarray(value, dtype=float)
+    if isinstance(value, (bool, str)) or value is None:
+        raise CLIError(f"cannot fit {name}={value!r}: a fitted parameter needs a number")
+    return float(value)
+
+
+def _fit_parameters(args, source: Source):
+    """``(names, start, fixed)`` from ``--fit`` and ``--param``: the fitted names in order, their starting values,
+    and the other ``--param`` values, kept fixed."""
+    known, var_kw = _signature(source.factory)
+    names = []
+    for item in args.fit or []:
+        for name in item.split(","):
+            if name.strip() and name.strip() not in names:
+                names.append(name.strip())
+    if not names:
+        numeric = [k for k, v in known.items() if isinstance(v, (float, tuple)) and not isinstance(v, bool)]
+        raise CLIError(
+            f"fit needs --fit NAME[,NAME...]: the parameters of {source.name} to fit"
+            f" ({', '.join(numeric) or 'it has no float parameters'})"
+        )
+    texts = {}
+    for item in args.param or []:
+        name, text = _split_param(item)
+        _check_param_name(name, source, known, var_kw)
+        texts[name] = text
+    for name in names:
+        _check_param_name(name, source, known, var_kw)
+    start = {name: _fit_start(name, texts.get(name), known.get(name, inspect.Parameter.empty)) for name in names}
+    fixed = {
+        name: _convert(name, text, known.get(name, inspect.Parameter.empty))
+        for name, text in texts.items()
+        if name not in start
+    }
+    return names, start, fixed
+
+
+def _fit_warnings(source: Source, system, meta: dict, traj, names, path: str) -> list[str]:
+    """Mismatches between the data file and the model that are allowed but likely mistakes."""
+    out = []
+    made_by = meta.get("system")
+    this = system.name or source.name
+    if made_by is not None and made_by != this:
+        out.append(f"{path} was made by {made_by!r}; fitting {this!r} to it")
+    coords = list(meta.get("coords") or [])
+    if coords and system.coords and coords != list(system.coords):
+        out.append(f"{path} has coordinates ({', '.join(coords)}), {this} has ({', '.join(system.coords)})")
+    if made_by == this:
+        for key, value in dict(meta.get("params") or {}).items():
+            mine = system.params.get(key)
+            if key in names or mine is None or not isinstance(value, (int, float)) or isinstance(value, bool):
+                continue
+            if np.ndim(mine) == 0 and not np.isclose(float(np.asarray(mine)), value, rtol=1e-12, atol=0.0):
+                out.append(
+                    f"the data were made with {key}={_shown(value)} but the fit keeps {key}={_shown(mine)} fixed"
+                    f" (set it with --param {key}={_shown(value)})"
+                )
+    return out
+
+
+def _rollout(model, params, res, traj, dt: float, method: str):
+    """The fitted model integrated in one run from the first window's initial state (trajectory 0) to the last
+    observation: ``q (S, n)`` at the observation times."""
+    import jaxlagrange as jl
+
+    t = np.asarray(traj.t, dtype=float)
+    n = np.shape(traj.q)[-1]
+    k = np.rint((t - t[0]) / dt).astype(np.int64)
+    stride = int(np.gcd.reduce(np.diff(k)))
+    q0 = np.asarray(res.initial_states.q).reshape(-1, np.shape(res.initial_states.q)[-2], n)[0, 0]
+    v0 = np.asarray(res.initial_states.qdot).reshape(-1, np.shape(res.initial_states.qdot)[-2], n)[0, 0]
+    tr = jl.simulate(
+        model(params), q0, v0, dt=dt, steps=int(k[-1]), t0=t[0], method=method, save_every=stride, check=False
+    )
+    return np.asarray(tr.q)[k // stride]
+
+
+def _plot_fit(path: str, system, traj, q_fit, res, title: str, dpi: int = 110) -> None:
+    """The loss history (log scale) beside the observed and refitted coordinates (trajectory 0), built as a
+    ``Figure`` on the Agg canvas like ``_plot.plot_trajectory``, so pyplot's state is never touched."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from ._io import atomic_write
+    from ._plot import _format
+
+    t = np.asarray(traj.t, dtype=float)
+    q = np.asarray(traj.q)
+    S, n = q.shape[-2:]
+    q_obs = q.reshape(-1, S, n)[0]
+    names = _coord_names(system)
+    rows = min(n, 4)
+    fig = Figure(figsize=(12.0, 2.2 + 1.8 * rows), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(rows, 2, width_ratios=(1.0, 1.3))
+    ax = fig.add_subplot(grid[:, 0])
+    losses = np.append(np.asarray(res.losses, dtype=float), res.loss)
+    ax.semilogy(np.arange(losses.size), losses, color="C3")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("loss")
+    ax.set_title(f"loss: {losses[0]:.3g} → {res.loss:.3g}")
+    ax.grid(True, which="both", alpha=0.3)
+    axes = []
+    for i in range(rows):
+        a = fig.add_subplot(grid[i, 1], sharex=axes[0] if axes else None)
+        a.plot(t, q_obs[:, i], color="0.2", lw=3.0, alpha=0.35, label="observed")
+        a.plot(t, q_fit[:, i], color="C0", lw=1.2, ls="--", label="refitted")
+        a.set_ylabel(names[i])
+        axes.append(a)
+    for a in axes[:-1]:
+        a.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("t")
+    axes[0].legend(fontsize="small", loc="upper right")
+    shown = f" (first {rows} of {n} coordinates)" if n > rows else ""
+    batch = " of trajectory 0" if q.ndim > 2 and q.reshape(-1, S, n).shape[0] > 1 else ""
+    axes[0].set_title(f"observed vs one run of the refitted model{batch}{shown}")
+    fig.suptitle(title)
+    atomic_write(path, lambda f: fig.savefig(f, format=_format(path), dpi=dpi))
+
+
+def _cmd_fit(args) -> int:
+    import jax
+
+    import jaxlagrange as jl
+
+    from ._io import _jsonable, atomic_write
+
+    if args.out and os.path.splitext(args.out)[1].lower() == ".npz":
+        raise CLIError("--out writes the fitted parameters as JSON: name the file FILE.json")
+    source = _resolve_system(args.system)
+    names, start, fixed = _fit_parameters(args, source)
+    traj, meta = _load_data(args.data)
+    base = _build(source, {**fixed, **start})  # concrete values first: a bad start is a clear error
+    n_data = np.shape(traj.q)[-1]
+    if base.q0 is not None and base.n != n_data:
+        raise CLIError(
+            f"{args.data!r} has {n_data} coordinate{'s' if n_data != 1 else ''} per state,"
+            f" {base.name or source.name} has {base.n}"
+        )
+    dt = _fit_dt(traj, meta, args.dt, args.data)
+    defaults = {k: p.default for k, p in inspect.signature(jl.fit).parameters.items()}
+    steps = args.steps if args.steps is not None else defaults["steps"]
+    if args.learning_rate is not None and args.optimizer != "adam":
+        raise CLIError("--learning-rate sets Adam's step size: add --optimizer adam (L-BFGS needs none)")
+    learning_rate = args.learning_rate if args.learning_rate is not None else defaults["learning_rate"]
+    method = args.method or (meta.get("method") if meta.get("method") in ("rk4", "variational") else "rk4")
+    this = base.name or source.name
+    for line in _fit_warnings(source, base, meta, traj, names, args.data):
+        print(f"jaxlagrange: warning: {line}", file=sys.stderr)
+
+    factory = source.factory
+
+    def model(p):
+        return factory(**fixed, **p)
+
+    t = np.asarray(traj.t)
+    B = int(np.prod(np.shape(traj.q)[:-2]))
+    kept = {k: v for k, v in base.params.items() if k not in names}
+    print(
+        f"{this}: fitting {', '.join(names)} to {t.size} observed states"
+        + (f" × {B} trajectories" if B > 1 else "")
+        + f" (t = {t[0]:g} → {t[-1]:g}{'' if traj.qdot is not None else ', positions only'})"
+        + f" with {method}, dt = {dt:g}, windows of {args.window} intervals, {steps} {args.optimizer} steps"
+    )
+    if kept:
+        print("fixed: " + " ".join(f"{k}={_shown(v)}" for k, v in kept.items()))
+
+    tic = time.perf_counter()
+    width = len(str(steps))
+
+    def report_warnings():  # the warnings recorded so far by the catch_warnings block below
+        while caught:
+            w = caught.pop(0)
+            print(f"jaxlagrange: warning: {w.message}", file=sys.stderr, flush=True)
+
+    def callback(step, loss, params):
+        report_warnings()
+        values = "  ".join(f"{k}={_shown(np.asarray(v))}" for k, v in params.items())
+        print(
+            f"fit: step {step:>{width}}/{steps}  loss {loss:.6g}  {values}  ({time.perf_counter() - tic:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    untraceable = (
+        jax.errors.ConcretizationTypeError,
+        jax.errors.TracerArrayConversionError,
+        jax.errors.TracerIntegerConversionError,
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        try:
+            res = jl.fit(
+                model,
+                start,
+                traj,
+                dt=dt,
+                optimizer=None if args.optimizer == "lbfgs" else "adam",
+                steps=steps,
+                method=method,
+                window=args.window,
+                positive=args.positive,
+                learning_rate=learning_rate,
+                callback=callback if args.progress else None,
+            )
+        except (ValueError, *untraceable) as e:
+            if isinstance(e, untraceable) or isinstance(e.__cause__, untraceable):
+                raise CLIError(
+                    f"cannot fit the parameters of {source.name}: its factory looks at their values (an 'if' or a"
+                    " float() on a parameter), which jl.fit cannot trace; check values only when they are concrete"
+                ) from None
+            raise CLIError(str(e).strip().splitlines()[0]) from None  # one line, as every other error
+        report_warnings()
+
+    fitted = {k: np.asarray(v, dtype=float) for k, v in res.params.items()}
+    in_file = dict(meta.get("params") or {}) if meta.get("system") == this else {}
+    rows = []
+    for name in names:
+        s0, f1 = np.atleast_1d(start[name]), np.atleast_1d(fitted[name])
+        g = np.atleast_1d(np.asarray(res.grad_norm[name]))
+        ref = np.atleast_1d(np.asarray(in_file[name], dtype=float)) if name in in_file else None
+        for i in range(f1.size):
+            label = name if np.ndim(start[name]) == 0 else f"{name}[{i}]"
+            file_value = f"{ref[i]:.8g}" if ref is not None and ref.size == f1.size else "-"
+            rows.append((label, f"{s0[i]:.8g}", f"{f1[i]:.10g}", file_value, f"{g[min(i, g.size - 1)]:.2g}"))
+    header = ("parameter", "start", "fitted", "in data file", "|grad|")
+    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(5)]
+    for r in [header, *rows]:
+        print(f"{r[0]:<{widths[0]}}  " + "  ".join(f"{r[j]:>{widths[j]}}" for j in range(1, 5)))
+    print(
+        f"final loss {res.loss:.6g} after {res.steps} optimizer steps; wall time {res.wall_time:.2f} s"
+        " (compilation included)"
+    )
+    options = " ".join(f"--param {k}=" + ",".join(f"{x:.10g}" for x in np.atleast_1d(v)) for k, v in fitted.items())
+    print(f"as options: {options}")
+
+    if args.out:
+        record = {
+            "format": 1,
+            "system": this,
+            "source": source.spec,
+            "data": args.data,
+            "fitted": {k: v.tolist() for k, v in fitted.items()},
+            "start": {k: np.asarray(v).tolist() for k, v in start.items()},
+            "fixed": _jsonable("fixed", {k: (list(v) if isinstance(v, tuple) else v) for k, v in kept.items()}),
+            "loss": res.loss,
+            "steps": res.steps,
+            "wall_time": res.wall_time,
+            "grad_norm": {k: np.asarray(v).tolist() for k, v in res.grad_norm.items()},
+            "losses": np.asarray(res.losses, dtype=float).tolist(),
+            "dt": dt,
+            "method": method,
+            "window": args.window,
+            "positive": bool(args.positive),
+            "optimizer": args.optimizer,
+            **({"learning_rate": learning_rate} if args.optimizer == "adam" else {}),
+            "version": jl.__version__,
+        }
+        text = json.dumps(record, indent=2, allow_nan=True) + "\n"
+        atomic_write(args.out, lambda f: f.write(text.encode()))
+        print(f"wrote {args.out}")
+    if args.plot:
+        q_fit = _rollout(model, res.params, res, traj, dt, method)
+        q_obs = np.asarray(traj.q).reshape(-1, t.size, n_data)[0]
+        dev = np.max(np.abs(q_fit - q_obs))
+        print(f"one run of the refitted model from the first state: max |q − q_observed| = {dev:.3g}")
+        title = f"{this}: fit of {', '.join(names)} to {os.path.basename(args.data)}"
+        _plot_fit(args.plot, base, traj, q_fit, res, title)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+# ----------------------------------------------------------------------------------------------------------------
 # Parser and entry point
 
 
@@ -727,6 +1093,83 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", metavar="FILE.npz", help="write the swept trajectories (q of shape (P, S, n))")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "fit",
+        help="fit parameters of a system to a trajectory file",
+        description="Fit the parameters named by --fit so that SYSTEM reproduces the trajectory in --data, with"
+        " jl.fit (multiple shooting: windows of --window observation intervals, each integrated from its own"
+        " observed state; L-BFGS or Adam on the mean squared misfit). The model is the factory called with the"
+        " fitted values and the fixed --param values (the factory's defaults for the rest).",
+    )
+    p.add_argument("system", metavar="SYSTEM", help="a catalog name ('jaxlagrange list') or path/to/file.py:factory")
+    p.add_argument(
+        "--data",
+        required=True,
+        metavar="FILE.npz",
+        help="the observations: a file from 'jaxlagrange run --out', or any .npz with t (S,) and q (..., S, n)"
+        " (qdot optional)",
+    )
+    p.add_argument(
+        "--fit",
+        action="append",
+        metavar="NAME[,NAME...]",
+        help="the factory parameters to fit (repeatable); they start from --param NAME=VALUE or the defaults",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a parameter's value: fixed, or the start of a fitted one",
+    )
+    p.add_argument(
+        "--dt",
+        type=_positive_float,
+        default=None,
+        help="integration step (default: the data file's step, else the smallest spacing of t)",
+    )
+    fit_defaults = {k: v.default for k, v in inspect.signature(jl.fit).parameters.items()}
+    p.add_argument(
+        "--steps", type=_positive_int, default=None, help=f"optimizer steps (default {fit_defaults['steps']})"
+    )
+    p.add_argument(
+        "--window",
+        type=_positive_int,
+        default=10,
+        metavar="W",
+        help="observation intervals per shooting window (default 10; W >= the number of intervals: one window)",
+    )
+    p.add_argument(
+        "--method", choices=("rk4", "variational"), default=None, help="integrator (default: the data file's, else rk4)"
+    )
+    p.add_argument("--positive", action="store_true", help="fit the parameters as exp(u): they stay positive")
+    p.add_argument(
+        "--optimizer",
+        choices=("lbfgs", "adam"),
+        default="lbfgs",
+        help="L-BFGS with a line search (default), or Adam with a cosine schedule (for many parameters)",
+    )
+    p.add_argument(
+        "--learning-rate",
+        type=_positive_float,
+        default=None,
+        metavar="LR",
+        help=f"Adam's peak step size (default {fit_defaults['learning_rate']:g})",
+    )
+    p.add_argument(
+        "--out", metavar="FILE.json", help="write the fitted and starting values, the loss history and the settings"
+    )
+    p.add_argument("--plot", metavar="FILE.png", help="write the loss history and the observed vs refitted trajectory")
+    bar = p.add_mutually_exclusive_group()
+    bar.add_argument(
+        "--progress",
+        dest="progress",
+        action="store_true",
+        default=True,
+        help="print the loss as it goes (default, on stderr)",
+    )
+    bar.add_argument("--no-progress", dest="progress", action="store_false", help="print only the result")
+    p.set_defaults(func=_cmd_fit)
     return parser
 
 
