@@ -802,7 +802,7 @@ def _fit_parameters(args, source: Source):
     return names, start, fixed
 
 
-def _fit_warnings(source: Source, system, meta: dict, traj, names, path: str) -> list[str]:
+def _fit_warnings(source: Source, system, meta: dict, names, path: str) -> list[str]:
     """Mismatches between the data file and the model that are allowed but likely mistakes."""
     out = []
     made_by = meta.get("system")
@@ -912,7 +912,7 @@ def _cmd_fit(args) -> int:
     learning_rate = args.learning_rate if args.learning_rate is not None else defaults["learning_rate"]
     method = args.method or (meta.get("method") if meta.get("method") in ("rk4", "variational") else "rk4")
     this = base.name or source.name
-    for line in _fit_warnings(source, base, meta, traj, names, args.data):
+    for line in _fit_warnings(source, base, meta, names, args.data):
         print(f"jaxlagrange: warning: {line}", file=sys.stderr)
 
     factory = source.factory
@@ -927,7 +927,7 @@ def _cmd_fit(args) -> int:
         f"{this}: fitting {', '.join(names)} to {t.size} observed states"
         + (f" × {B} trajectories" if B > 1 else "")
         + f" (t = {t[0]:g} → {t[-1]:g}{'' if traj.qdot is not None else ', positions only'})"
-        + f" with {method}, dt = {dt:g}, windows of {args.window} intervals, {steps} {args.optimizer} steps"
+        + f" with {method}, dt = {dt:g}, windows of {min(args.window, t.size - 1)} intervals, {steps} {args.optimizer} steps"
     )
     if kept:
         print("fixed: " + " ".join(f"{k}={_shown(v)}" for k, v in kept.items()))

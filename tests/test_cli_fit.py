@@ -92,6 +92,22 @@ def test_fit_with_the_damped_model_finds_no_friction(capsys, data):
     assert abs(_fitted("l", out) - 1.3) < 1e-3
 
 
+def test_only_g_over_l_is_identifiable_from_a_batch(capsys, tmp_path):
+    # φ̈ = −(g/l) sin φ: three pendulums made with g = 3.7, l = 1.3, refitted with g kept at 9.81, give the same
+    # g/l, so l = 1.3 · 9.81/3.7; the file's g differs from the fixed one, which is said on stderr.
+    path = tmp_path / "batch.npz"
+    rc, _, err = cli(
+        capsys, "run", "plane_pendulum", "--param", "g=3.7", "--param", "l=1.3", "--steps", 100, "--dt", 0.01,
+        "--batch", 3, "--spread", 0.2, "--out", path,
+    )  # fmt: skip
+    assert rc == 0, err
+    rc, out, err = cli(capsys, "fit", "plane_pendulum", "--data", path, "--fit", "l", "--steps", 60, "--no-progress")
+    assert rc == 0, err
+    assert "× 3 trajectories" in out
+    assert "the data were made with g=3.7 but the fit keeps g=9.81 fixed" in err
+    assert abs(_fitted("l", out) - 1.3 * 9.81 / 3.7) < 1e-3
+
+
 @pytest.fixture(scope="module")
 def bad_files(tmp_path_factory):
     d = tmp_path_factory.mktemp("bad")
