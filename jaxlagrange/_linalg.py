@@ -4,7 +4,9 @@ The engine solves one tiny system ``M x = b`` per batch element and per RK4 stag
 (``jnp.linalg.solve``, ``cho_solve``) inside ``vmap`` + ``lax.scan`` deadlocks XLA:CPU on 2-core machines and is
 slower for small ``n`` anyway, so every solve here is built from elementwise ops, which XLA vectorizes across the
 batch. Sizes up to ``_UNROLL`` are fully unrolled (straight-line code); larger sizes use a ``fori_loop`` over
-columns, so compile time stays flat as ``n`` grows.
+blocks of ``_BLOCK`` columns whose body is matrix products plus one unrolled ``_BLOCK × _BLOCK`` block, so compile
+time stays flat as ``n`` grows. ``ldl_solve_entries`` works on scalar entries for the engine's fused small-``n``
+hot path.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import jax.numpy as jnp
 from jax import lax
 
 _UNROLL = 8
+_BLOCK = 8
 
 
 def ldl_solve_entries(A, rhs):
@@ -57,38 +60,74 @@ def ldl_solve_entries(A, rhs):
     return out
 
 
+def _cholesky_unrolled(A: jax.Array) -> list:
+    """Entries of the Cholesky factor of a small ``(n, n)`` array, as a nested list (upper entries ``None``).
+
+    One reciprocal square root per column: the other entries of the column are products, not divisions.
+    """
+    n = A.shape[-1]
+    Lc = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s = s - Lc[j][k] * Lc[j][k]
+        r = lax.rsqrt(s)
+        Lc[j][j] = s * r
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s = s - Lc[i][k] * Lc[j][k]
+            Lc[i][j] = s * r
+    return Lc
+
+
+def _as_array(Lc: list, dtype) -> jax.Array:
+    zero = jnp.zeros((), dtype)
+    return jnp.stack([jnp.stack([x if x is not None else zero for x in row]) for row in Lc])
+
+
+def _padded(A: jax.Array, n_pad: int) -> jax.Array:
+    """``A`` bordered by an identity block to size ``n + n_pad`` (its Cholesky factor is bordered the same way)."""
+    if n_pad == 0:
+        return A
+    n = A.shape[-1]
+    out = jnp.eye(n + n_pad, dtype=A.dtype)
+    return out.at[:n, :n].set(A)
+
+
 def cholesky(A: jax.Array) -> jax.Array:
     """Lower-triangular ``Lc`` with ``A = Lc Lcᵀ`` for a symmetric positive definite ``A`` of shape ``(n, n)``.
 
-    An indefinite ``A`` gives NaN on the diagonal; callers check definiteness on concrete inputs beforehand.
+    Up to ``_UNROLL`` fully unrolled. Beyond, blocked right-looking Cholesky in a ``fori_loop`` over blocks of
+    ``_BLOCK`` columns (``A`` bordered by an identity to a multiple of ``_BLOCK``): each block computes its
+    columns left-looking within the block, on whole columns (diagonal block and panel at once), then updates the
+    matrix as ``A ← A − P Pᵀ`` with the block's columns ``P``. The ``O(n³)`` work is one matrix product per block
+    and the compiled loop body does not grow with ``n``. An indefinite ``A`` gives NaN; callers check definiteness
+    on concrete inputs beforehand.
     """
     n = A.shape[-1]
     if n <= _UNROLL:
-        Lc = [[None] * n for _ in range(n)]
-        zero = jnp.zeros((), A.dtype)
-        for j in range(n):
-            s = A[j, j]
-            for k in range(j):
-                s = s - Lc[j][k] * Lc[j][k]
-            d = jnp.sqrt(s)
-            Lc[j][j] = d
-            for i in range(j + 1, n):
-                s = A[i, j]
-                for k in range(j):
-                    s = s - Lc[i][k] * Lc[j][k]
-                Lc[i][j] = s / d
-        return jnp.stack([jnp.stack([Lc[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+        return _as_array(_cholesky_unrolled(A), A.dtype)
+    b = _BLOCK
+    N = -(-n // b) * b
+    A = _padded(A, N - n)
+    rows = jnp.arange(N)
 
-    rows = jnp.arange(n)
+    def block(k, carry):
+        A, Lc = carry
+        s = k * b
+        cols = []
+        for j in range(b):
+            v = lax.dynamic_index_in_dim(A, s + j, axis=1, keepdims=False)
+            for i in range(j):
+                v = v - cols[i] * lax.dynamic_index_in_dim(cols[i], s + j, keepdims=False)
+            r = lax.rsqrt(lax.dynamic_index_in_dim(v, s + j, keepdims=False))
+            cols.append(jnp.where(rows >= s + j, v * r, 0.0))
+        P = jnp.stack(cols, axis=1)
+        return A - P @ P.T, lax.dynamic_update_slice(Lc, P, (0, s))
 
-    def column(j, Lc):
-        # left-looking: v = A[:, j] - Lc[:, :j] Lc[j, :j]ᵀ; columns >= j of Lc are still zero.
-        v = A[:, j] - Lc @ Lc[j]
-        d = jnp.sqrt(v[j])
-        col = jnp.where(rows >= j, v / d, 0.0)
-        return Lc.at[:, j].set(col)
-
-    return lax.fori_loop(0, n, column, jnp.zeros_like(A))
+    Lc = lax.fori_loop(0, N // b, block, (A, jnp.zeros_like(A)))[1]
+    return Lc[:n, :n]
 
 
 def _forward(Lc: jax.Array, b: jax.Array) -> jax.Array:
@@ -102,12 +141,27 @@ def _forward(Lc: jax.Array, b: jax.Array) -> jax.Array:
                 s = s - Lc[i, k] * y[k]
             y.append(s / Lc[i, i])
         return jnp.stack(y)
+    bs = _BLOCK
+    N = -(-n // bs) * bs
+    Lc = _padded(Lc, N - n)
+    y0 = jnp.zeros((N,) + b.shape[1:], b.dtype).at[:n].set(b)
+    rows = jnp.arange(N).reshape((N,) + (1,) * (b.ndim - 1))
 
-    def row(i, y):
-        s = b[i] - Lc[i] @ y
-        return y.at[i].set(s / Lc[i, i])
+    def block(k, y):
+        # rows s..s+bs: L_kk y_k = b_k − L[k, :s] y[:s]  (y[s:] still holds b: masked out of the product)
+        s = k * bs
+        Lrow = lax.dynamic_slice_in_dim(Lc, s, bs, axis=0)
+        r = lax.dynamic_slice_in_dim(y, s, bs, axis=0) - Lrow @ jnp.where(rows < s, y, 0.0)
+        Lkk = lax.dynamic_slice_in_dim(Lrow, s, bs, axis=1)
+        yk = []
+        for i in range(bs):
+            acc = r[i]
+            for j in range(i):
+                acc = acc - Lkk[i, j] * yk[j]
+            yk.append(acc / Lkk[i, i])
+        return lax.dynamic_update_slice_in_dim(y, jnp.stack(yk), s, axis=0)
 
-    return lax.fori_loop(0, n, row, jnp.zeros_like(b))
+    return lax.fori_loop(0, N // bs, block, y0)[:n]
 
 
 def _backward(Lc: jax.Array, y: jax.Array) -> jax.Array:
@@ -121,13 +175,27 @@ def _backward(Lc: jax.Array, y: jax.Array) -> jax.Array:
                 s = s - Lc[k, i] * x[k]
             x[i] = s / Lc[i, i]
         return jnp.stack(x)
+    bs = _BLOCK
+    N = -(-n // bs) * bs
+    Lc = _padded(Lc, N - n)
+    x0 = jnp.zeros((N,) + y.shape[1:], y.dtype).at[:n].set(y)
+    rows = jnp.arange(N).reshape((N,) + (1,) * (y.ndim - 1))
 
-    def row(r, x):
-        i = n - 1 - r
-        s = y[i] - Lc[:, i] @ x
-        return x.at[i].set(s / Lc[i, i])
+    def block(r, x):
+        # rows s..s+bs: L_kkᵀ x_k = y_k − L[s+bs:, k]ᵀ x[s+bs:]
+        s = (N // bs - 1 - r) * bs
+        Lcol = lax.dynamic_slice_in_dim(Lc, s, bs, axis=1)
+        rhs = lax.dynamic_slice_in_dim(x, s, bs, axis=0) - Lcol.T @ jnp.where(rows >= s + bs, x, 0.0)
+        Lkk = lax.dynamic_slice_in_dim(Lcol, s, bs, axis=0)
+        xk = [None] * bs
+        for i in reversed(range(bs)):
+            acc = rhs[i]
+            for j in range(i + 1, bs):
+                acc = acc - Lkk[j, i] * xk[j]
+            xk[i] = acc / Lkk[i, i]
+        return lax.dynamic_update_slice_in_dim(x, jnp.stack(xk), s, axis=0)
 
-    return lax.fori_loop(0, n, row, jnp.zeros_like(y))
+    return lax.fori_loop(0, N // bs, block, x0)[:n]
 
 
 def cho_solve(Lc: jax.Array, b: jax.Array) -> jax.Array:
