@@ -46,14 +46,17 @@ def loss(p, q0, v0):
 p = jnp.array([1.0, 1.0, 1.0, 1.0, 9.81])
 q0 = jnp.stack([jnp.linspace(0.5, 2.0, batch), jnp.linspace(-1.0, 1.0, batch)], -1)
 v0 = jnp.zeros_like(q0)
-f = jax.jit(jax.value_and_grad(loss))
+t = time.perf_counter()
+f = jax.jit(jax.value_and_grad(loss)).lower(p, q0, v0).compile()
+compile_s = time.perf_counter() - t
+temp_mb = f.memory_analysis().temp_size_in_bytes / 2**20
 t = time.perf_counter()
 val, g = f(p, q0, v0)
 jax.block_until_ready(g)
 wall = time.perf_counter() - t
 ok = bool(jnp.all(jnp.isfinite(g)))
 print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "wall_s": wall,
-                  "finite": ok}))
+                  "compile_s": compile_s, "temp_mb": temp_mb, "finite": ok}))
 """
 
 
@@ -75,7 +78,8 @@ def main() -> None:
     ap.add_argument("--save-every", nargs="+", default=["final"], help="'final' (save_every = steps) or an int")
     args = ap.parse_args()
     print(f"gradient of a final-state loss, {args.batch} double pendulums, RK4, float64")
-    print(f"{'checkpoint':>10} {'save_every':>10} {'steps':>8} {'peak RSS MB':>12} {'wall s':>8}")
+    print(f"{'checkpoint':>10} {'save_every':>10} {'steps':>8} {'peak RSS MB':>12} {'XLA temp MB':>12} "
+          f"{'compile s':>10} {'run s':>8}")
     peaks = {}
     for ck in args.checkpoint:
         for save in args.save_every:
@@ -83,7 +87,8 @@ def main() -> None:
                 r = measure(steps, args.batch, ck, save)
                 peaks[(ck, save, steps)] = r["peak_rss_mb"]
                 flag = "" if r["finite"] else "  (non-finite gradient!)"
-                print(f"{ck:>10} {save:>10} {steps:>8} {r['peak_rss_mb']:>12.0f} {r['wall_s']:>8.2f}{flag}")
+                print(f"{ck:>10} {save:>10} {steps:>8} {r['peak_rss_mb']:>12.0f} {r['temp_mb']:>12.1f} "
+                      f"{r['compile_s']:>10.1f} {r['wall_s']:>8.2f}{flag}")
             lo, hi = min(args.steps), max(args.steps)
             if lo != hi:
                 print(f"{'':>10} {'':>10} ratio peak({hi}) / peak({lo}) = {peaks[(ck, save, hi)] / peaks[(ck, save, lo)]:.2f}")
