@@ -65,7 +65,10 @@ def measure(steps: int, batch: int, checkpoint: str, save: str) -> dict:
     env.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
     out = subprocess.run(
         [sys.executable, "-c", CHILD, str(steps), str(batch), checkpoint, save],
-        capture_output=True, text=True, env=env, check=True,
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
     )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -78,8 +81,10 @@ def main() -> None:
     ap.add_argument("--save-every", nargs="+", default=["final"], help="'final' (save_every = steps) or an int")
     args = ap.parse_args()
     print(f"gradient of a final-state loss, {args.batch} double pendulums, RK4, float64")
-    print(f"{'checkpoint':>10} {'save_every':>10} {'steps':>8} {'peak RSS MB':>12} {'XLA temp MB':>12} "
-          f"{'compile s':>10} {'run s':>8}")
+    print(
+        f"{'checkpoint':>10} {'save_every':>10} {'steps':>8} {'peak RSS MB':>12} {'XLA temp MB':>12} "
+        f"{'compile s':>10} {'run s':>8}"
+    )
     peaks = {}
     for ck in args.checkpoint:
         for save in args.save_every:
@@ -87,11 +92,14 @@ def main() -> None:
                 r = measure(steps, args.batch, ck, save)
                 peaks[(ck, save, steps)] = r["peak_rss_mb"]
                 flag = "" if r["finite"] else "  (non-finite gradient!)"
-                print(f"{ck:>10} {save:>10} {steps:>8} {r['peak_rss_mb']:>12.0f} {r['temp_mb']:>12.1f} "
-                      f"{r['compile_s']:>10.1f} {r['wall_s']:>8.2f}{flag}")
+                print(
+                    f"{ck:>10} {save:>10} {steps:>8} {r['peak_rss_mb']:>12.0f} {r['temp_mb']:>12.1f} "
+                    f"{r['compile_s']:>10.1f} {r['wall_s']:>8.2f}{flag}"
+                )
             lo, hi = min(args.steps), max(args.steps)
             if lo != hi:
-                print(f"{'':>10} {'':>10} ratio peak({hi}) / peak({lo}) = {peaks[(ck, save, hi)] / peaks[(ck, save, lo)]:.2f}")
+                ratio = peaks[(ck, save, hi)] / peaks[(ck, save, lo)]
+                print(f"{'':>10} {'':>10} ratio peak({hi}) / peak({lo}) = {ratio:.2f}")
 
 
 if __name__ == "__main__":

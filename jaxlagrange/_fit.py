@@ -109,9 +109,7 @@ def _positive_mask(positive, params0):
     if isinstance(positive, bool):
         return jax.tree_util.tree_map(lambda _: positive, params0)
     try:
-        return jax.tree_util.tree_map(
-            lambda m, sub: jax.tree_util.tree_map(lambda _: bool(m), sub), positive, params0
-        )
+        return jax.tree_util.tree_map(lambda m, sub: jax.tree_util.tree_map(lambda _: bool(m), sub), positive, params0)
     except (ValueError, TypeError) as e:
         raise ValueError(
             "positive must be a bool or a pytree of bools with the structure of params0 (or a prefix of it)"
@@ -143,7 +141,9 @@ def _check_model(model, params0, n: int, dtype):
     def probe(p):
         L = model(p)
         if not callable(L):
-            raise ValueError(f"model(params) must return a Lagrangian L(q, qdot, t) or a jl.System, got {type(L)}")
+            raise ValueError(  # noqa: TRY004 (bad input is a ValueError throughout the library)
+                f"model(params) must return a Lagrangian L(q, qdot, t) or a jl.System, got {type(L)}"
+            )
         if isinstance(L, System) and L.q0 is not None and jnp.shape(L.q0)[-1:] != (n,):
             raise ValueError(
                 f"model(params) is a System with {jnp.shape(L.q0)[-1]} coordinates, but observed.q has n = {n}"
@@ -229,9 +229,13 @@ def fit(
         raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
     dt = float(dt_val)
     if window is not None and (not isinstance(window, (int, np.integer)) or isinstance(window, bool) or window < 1):
-        raise ValueError(f"window must be a positive integer (observation intervals per window) or None, got {window!r}")
+        raise ValueError(
+            f"window must be a positive integer (observation intervals per window) or None, got {window!r}"
+        )
     if not isinstance(observed, Trajectory):
-        raise ValueError(f"observed must be a jl.Trajectory(t, q, qdot), got {type(observed).__name__}")
+        raise ValueError(  # noqa: TRY004 (bad input is a ValueError throughout the library)
+            f"observed must be a jl.Trajectory(t, q, qdot), got {type(observed).__name__}"
+        )
 
     # --- observations
     t = np.asarray(observed.t, dtype=float)
@@ -271,7 +275,9 @@ def fit(
     if free_initial not in (None, "qdot", "state"):
         raise ValueError(f"free_initial must be 'auto', 'qdot', 'state' or None, got {free_initial!r}")
     if not has_qdot and free_initial is None:
-        raise ValueError("observed.qdot is None, so the window initial velocities must be fitted: use free_initial='qdot'")
+        raise ValueError(
+            "observed.qdot is None, so the window initial velocities must be fitted: use free_initial='qdot'"
+        )
 
     # --- parameters
     params0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params0)
@@ -279,11 +285,9 @@ def fit(
         raise ValueError("params0 has no array leaves to fit")
     _check_model(model, params0, n, dtype)
     pos = _positive_mask(positive, params0)
-    for path, (m, x) in zip(
-        jax.tree_util.tree_flatten_with_path(params0)[0], zip(jax.tree_util.tree_leaves(pos), jax.tree_util.tree_leaves(params0))
-    ):
+    for (path, x), m in zip(jax.tree_util.tree_flatten_with_path(params0)[0], jax.tree_util.tree_leaves(pos)):
         if m and not np.all(np.asarray(x) > 0):
-            raise ValueError(f"positive: params0{jax.tree_util.keystr(path[0])} must be > 0 to be fitted in log space")
+            raise ValueError(f"positive: params0{jax.tree_util.keystr(path)} must be > 0 to be fitted in log space")
 
     def to_params(u):
         return jax.tree_util.tree_map(lambda m, x: jnp.exp(x) if m else x, pos, u)
@@ -320,9 +324,17 @@ def fit(
 
         def one(q0, v0, t0):
             tr = simulate(
-                L, q0, v0, dt=dt, steps=sim_steps, t0=t0, method=method, save_every=stride, check=False,
+                L,
+                q0,
+                v0,
+                dt=dt,
+                steps=sim_steps,
+                t0=t0,
+                method=method,
+                save_every=stride,
+                check=False,
                 **simulate_options,
-            )  # fmt: skip
+            )
             return tr.q, tr.qdot
 
         qs, vs = jax.vmap(one)(q0, v0, t0)  # (B·W, n_saves + 1, n)

@@ -43,9 +43,19 @@ def _flow(parts, x, t, dt, steps, method):
     L, C, Q, D = parts
     n = x.shape[-1] // 2
     tr = simulate(
-        L, x[:n], x[n:], dt=dt, steps=steps, t0=t, method=method, constraints=C, forces=Q,
-        velocity_constraints=D, save_every=steps, check=False,
-    )  # fmt: skip
+        L,
+        x[:n],
+        x[n:],
+        dt=dt,
+        steps=steps,
+        t0=t,
+        method=method,
+        constraints=C,
+        forces=Q,
+        velocity_constraints=D,
+        save_every=steps,
+        check=False,
+    )
     return jnp.concatenate([tr.q[-1], tr.qdot[-1]])
 
 
@@ -124,9 +134,16 @@ def lyapunov_exponent(
     tangent = tangent / jnp.linalg.norm(tangent)
     data, static = partition((L, C, Q, D))
     totals = _benettin(
-        data, x0, tangent, jnp.asarray(t0, dtype), jnp.asarray(dt, dtype), static=static, method=method,
-        block=int(r), n_blocks=int(steps // r),
-    )  # fmt: skip
+        data,
+        x0,
+        tangent,
+        jnp.asarray(t0, dtype),
+        jnp.asarray(dt, dtype),
+        static=static,
+        method=method,
+        block=int(r),
+        n_blocks=int(steps // r),
+    )
     times = jnp.asarray(dt, dtype) * r * jnp.arange(1, steps // r + 1, dtype=dtype)
     running = (totals / times).reshape(*batch, -1)
     lam = running[..., -1]

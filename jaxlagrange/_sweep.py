@@ -26,7 +26,8 @@ def _leading(params) -> int:
         shape = jnp.shape(leaf)
         if len(shape) < 1:
             raise ValueError(
-                f"sweep: every leaf of params needs a leading axis of P values, but one leaf is a scalar (shape {shape})"
+                "sweep: every leaf of params needs a leading axis of P values, but one leaf is a scalar "
+                f"(shape {shape})"
             )
         sizes.add(shape[0])
     if len(sizes) != 1:
@@ -42,9 +43,7 @@ def _pad(x, P_pad: int):
     return jnp.concatenate([x, jnp.repeat(x[-1:], P_pad - P, axis=0)])
 
 
-@functools.partial(
-    jax.jit, static_argnames=("model", "mesh", "steps", "shared", "options", "treedef")
-)
+@functools.partial(jax.jit, static_argnames=("model", "mesh", "steps", "shared", "options", "treedef"))
 def _sweep_run(leaves, q0, qdot0, t0, dt, *, model, mesh, steps, shared, options, treedef):
     opts = dict(options)
     spec = PartitionSpec(_AXIS)
@@ -146,9 +145,18 @@ def sweep(
             q0, qdot0 = jax.device_put(q0, split), jax.device_put(qdot0, split)
     options = tuple(sorted(simulate_options.items()))
     qs, vs, lam = _sweep_run(
-        leaves, q0, qdot0, jnp.asarray(t0, dtype), jnp.asarray(dt, dtype), model=model, mesh=mesh, steps=int(steps),
-        shared=shared, options=options, treedef=treedef,
-    )  # fmt: skip
+        leaves,
+        q0,
+        qdot0,
+        jnp.asarray(t0, dtype),
+        jnp.asarray(dt, dtype),
+        model=model,
+        mesh=mesh,
+        steps=int(steps),
+        shared=shared,
+        options=options,
+        treedef=treedef,
+    )
     save_every = int(simulate_options.get("save_every", 1))
     ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * jnp.arange(steps // save_every + 1, dtype=dtype) * save_every
     if P_pad != P:

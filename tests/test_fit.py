@@ -27,10 +27,12 @@ def double_pendulum_rhs(p, c=0.0):
         a, b, va, vb = y
         s, co = np.sin(a - b), np.cos(a - b)
         M = np.array([[(m1 + m2) * l1**2, m2 * l1 * l2 * co], [m2 * l1 * l2 * co, m2 * l2**2]])
-        r = np.array([
-            -m2 * l1 * l2 * s * vb**2 - (m1 + m2) * g * l1 * np.sin(a) - c * va,
-            m2 * l1 * l2 * s * va**2 - m2 * g * l2 * np.sin(b) - c * vb,
-        ])  # fmt: skip
+        r = np.array(
+            [
+                -m2 * l1 * l2 * s * vb**2 - (m1 + m2) * g * l1 * np.sin(a) - c * va,
+                m2 * l1 * l2 * s * va**2 - m2 * g * l2 * np.sin(b) - c * vb,
+            ]
+        )
         return [va, vb, *np.linalg.solve(M, r)]
 
     return f
@@ -86,8 +88,11 @@ def test_recovers_from_several_chaotic_trajectories_at_once():
     # three high-energy (chaotic) runs stacked on a leading axis; multiple shooting keeps the loss smooth
     y0s = [[2.0, 2.5, 0.0, 0.0], [2.5, -1.0, 0.0, 1.0], [3.0, 0.5, -1.0, 0.0]]
     runs = [measure(double_pendulum_rhs(TRUE), y0, 3.0, 0.01, 1e-3, seed=i) for i, y0 in enumerate(y0s)]
-    obs = jl.Trajectory(jnp.asarray(runs[0][0]), jnp.asarray(np.stack([r[1] for r in runs])),
-                        jnp.asarray(np.stack([r[2] for r in runs])))  # fmt: skip
+    obs = jl.Trajectory(
+        jnp.asarray(runs[0][0]),
+        jnp.asarray(np.stack([r[1] for r in runs])),
+        jnp.asarray(np.stack([r[2] for r in runs])),
+    )
     res = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True)
     assert max(rel_errors(res.params).values()) < 0.01, res.params
     assert res.initial_states.q.shape == (3, 30, 2)
@@ -100,8 +105,19 @@ def test_unobserved_velocities_are_fitted():
     res = jl.fit(dp_model, START, obs, dt=0.01, steps=100, window=30, positive=True)
     assert max(rel_errors(res.params).values()) < 0.01, res.params
     # the fitted window velocities follow the true motion
-    exact = solve_ivp(double_pendulum_rhs(TRUE), (0, 3), [1.2, -0.6, 0, 0], t_eval=np.asarray(res.initial_states.t),
-                      rtol=1e-12, atol=1e-12, method="DOP853").y[2:].T  # fmt: skip
+    exact = (
+        solve_ivp(
+            double_pendulum_rhs(TRUE),
+            (0, 3),
+            [1.2, -0.6, 0, 0],
+            t_eval=np.asarray(res.initial_states.t),
+            rtol=1e-12,
+            atol=1e-12,
+            method="DOP853",
+        )
+        .y[2:]
+        .T
+    )
     assert np.max(np.abs(np.asarray(res.initial_states.qdot) - exact)) < 0.05
 
 
@@ -128,8 +144,9 @@ def test_neural_network_potential_term():
     rng = np.random.default_rng(3)
     qs, vs = [], []
     for x0 in (0.5, 1.0):
-        sol = solve_ivp(lambda t, y: [y[1], -y[0] - 2 * y[0] ** 3], (0, t[-1]), [x0, 0.0], t_eval=t, rtol=1e-12,
-                        atol=1e-12)  # fmt: skip
+        sol = solve_ivp(
+            lambda t, y: [y[1], -y[0] - 2 * y[0] ** 3], (0, t[-1]), [x0, 0.0], t_eval=t, rtol=1e-12, atol=1e-12
+        )
         qs.append(sol.y[0][:, None] + 1e-3 * rng.standard_normal((t.size, 1)))
         vs.append(sol.y[1][:, None] + 1e-3 * rng.standard_normal((t.size, 1)))
     obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(np.stack(qs)), jnp.asarray(np.stack(vs)))
@@ -176,8 +193,16 @@ def test_compiles_once_and_reports_progress(capsys):
     counts, seen = [], []
     for steps in (20, 60):
         calls["n"] = 0
-        res = jl.fit(model, {"k": 1.5}, obs, dt=0.05, steps=steps, progress=True, log_every=10,
-                     callback=lambda step, loss, p: seen.append(step))  # fmt: skip
+        res = jl.fit(
+            model,
+            {"k": 1.5},
+            obs,
+            dt=0.05,
+            steps=steps,
+            progress=True,
+            log_every=10,
+            callback=lambda step, loss, p: seen.append(step),
+        )
         counts.append(calls["n"])
         assert res.steps == steps and res.losses.shape == (steps,)
     assert counts[0] == counts[1]
@@ -190,8 +215,17 @@ def test_compiles_once_and_reports_progress(capsys):
 def test_adam_callback_stops_early_and_positivity_mask():
     # returning True from the callback stops the fit; a mask fits only the chosen leaves in log space
     obs = oscillator_data(k=2.0, m=1.0)
-    res = jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5}, obs, dt=0.05, steps=300,
-                 optimizer="adam", log_every=100, positive={"k": True}, callback=lambda step, loss, p: step >= 200)  # fmt: skip
+    res = jl.fit(
+        lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}),
+        {"k": 1.5},
+        obs,
+        dt=0.05,
+        steps=300,
+        optimizer="adam",
+        log_every=100,
+        positive={"k": True},
+        callback=lambda step, loss, p: step >= 200,
+    )
     assert res.steps == 200 and res.losses.shape == (200,)
     assert abs(float(res.params["k"]) - 2.0) < 1e-2
     with pytest.raises(ValueError, match="optimizer"):
@@ -206,8 +240,7 @@ def test_warns_when_the_loss_ignores_parameters():
     # a parameter the model never reads has an identically zero gradient: that is almost surely a bug
     obs = oscillator_data()
     with pytest.warns(UserWarning, match=r"params\['unused'\]"):
-        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5, "unused": 3.0}, obs, dt=0.05,
-               steps=2)  # fmt: skip
+        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5, "unused": 3.0}, obs, dt=0.05, steps=2)
     with pytest.warns(UserWarning, match="does not depend on the parameters"):
         jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": 2.0}), {"k": 1.5}, obs, dt=0.05, steps=2)
     with warnings.catch_warnings():
@@ -217,7 +250,7 @@ def test_warns_when_the_loss_ignores_parameters():
 
 def test_bad_inputs():
     obs = oscillator_data()
-    model = lambda p: Partial(oscillator, p)  # noqa: E731
+    model = lambda p: Partial(oscillator, p)
     p0 = {"m": 1.0, "k": 1.5}
     with pytest.raises(ValueError, match=r"integration grid.*observed.t\[1\]"):
         jl.fit(model, p0, obs, dt=0.03, steps=5)
@@ -226,8 +259,9 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="observed.qdot must have the shape"):
         jl.fit(model, p0, obs._replace(qdot=obs.qdot[:, :0]), dt=0.05, steps=5)
     with pytest.raises(ValueError, match="2 coordinates"):
-        jl.fit(lambda p: jl.System(Partial(oscillator, p), q0=jnp.zeros(2), qdot0=jnp.zeros(2)), p0, obs, dt=0.05,
-               steps=5)  # fmt: skip
+        jl.fit(
+            lambda p: jl.System(Partial(oscillator, p), q0=jnp.zeros(2), qdot0=jnp.zeros(2)), p0, obs, dt=0.05, steps=5
+        )
     with pytest.raises(ValueError, match="w_q must be a scalar or shape"):
         jl.fit(model, p0, obs, dt=0.05, steps=5, weights=(jnp.ones(3), 1.0))
     with pytest.raises(ValueError, match="strictly increasing"):
@@ -235,4 +269,4 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="jl.Trajectory"):
         jl.fit(model, p0, (obs.t, obs.q), dt=0.05, steps=5)
     with pytest.raises(ValueError, match="shape"):
-        jl.fit(lambda p: (lambda q, v, t: q * v), p0, obs, dt=0.05, steps=5)  # not a scalar Lagrangian
+        jl.fit(lambda p: lambda q, v, t: q * v, p0, obs, dt=0.05, steps=5)  # not a scalar Lagrangian

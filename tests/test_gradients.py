@@ -40,8 +40,9 @@ STEPS = 300  # ≥ 256, so the default checkpointing is what gets differentiated
 
 
 def dp_loss(method, p, q0, v0, t0):
-    tr = jl.simulate(Partial(driven_double_pendulum, p), q0, v0, dt=0.01, steps=STEPS, t0=t0, method=method,
-                     save_every=STEPS)  # fmt: skip
+    tr = jl.simulate(
+        Partial(driven_double_pendulum, p), q0, v0, dt=0.01, steps=STEPS, t0=t0, method=method, save_every=STEPS
+    )
     q, v = tr.q[-1], tr.qdot[-1]
     return jnp.sum(jnp.sin(q)) + 0.1 * jnp.dot(v, v)
 
@@ -59,12 +60,21 @@ P_CP = {"m": 0.7, "g": 9.81, "l": 1.2, "A": 0.3, "w": 1.5, "theta0": 0.8, "omega
 
 
 def cp_loss(method, p, t0):
-    # the initial state lies on the circle for every parameter value: q0 = l (sin θ0, −cos θ0), q̇0 = l ω0 (cos θ0, sin θ0)
-    th, om, l = p["theta0"], p["omega0"], p["l"]
-    q0 = l * jnp.array([jnp.sin(th), -jnp.cos(th)])
-    v0 = l * om * jnp.array([jnp.cos(th), jnp.sin(th)])
-    tr = jl.simulate(Partial(cartesian_pendulum, p), q0, v0, dt=0.01, steps=STEPS, t0=t0, method=method,
-                     constraints=Partial(rod, p), save_every=STEPS)  # fmt: skip
+    # the initial state is on the circle for every parameter value: q0 = ℓ (sin θ0, −cos θ0), q̇0 = ℓ ω0 (cos θ0, sin θ0)
+    th, om, length = p["theta0"], p["omega0"], p["l"]
+    q0 = length * jnp.array([jnp.sin(th), -jnp.cos(th)])
+    v0 = length * om * jnp.array([jnp.cos(th), jnp.sin(th)])
+    tr = jl.simulate(
+        Partial(cartesian_pendulum, p),
+        q0,
+        v0,
+        dt=0.01,
+        steps=STEPS,
+        t0=t0,
+        method=method,
+        constraints=Partial(rod, p),
+        save_every=STEPS,
+    )
     q, v = tr.q[-1], tr.qdot[-1]
     return q[0] + 0.3 * q[1] + 0.2 * v[0] - 0.1 * v[1]
 
@@ -84,7 +94,7 @@ def fd_gradient(f, args, h=1e-4):
         for j in np.ndindex(leaf.shape):
             step = h * max(1.0, abs(float(leaf[j])))
 
-            def f_of(s, i=i, j=j):
+            def f_of(s, i=i, j=j, leaf=leaf):
                 new = list(flat)
                 x = np.array(leaf)
                 x[j] = s
@@ -107,8 +117,7 @@ def assert_close_rel(ad, fd, rtol):
 @pytest.fixture(scope="module")
 def dp_functions():
     return {
-        m: (jax.jit(Partial(dp_loss, m)), jax.jit(jax.grad(Partial(dp_loss, m), argnums=(0, 1, 2, 3))))
-        for m in METHODS
+        m: (jax.jit(Partial(dp_loss, m)), jax.jit(jax.grad(Partial(dp_loss, m), argnums=(0, 1, 2, 3)))) for m in METHODS
     }
 
 
@@ -139,9 +148,7 @@ def test_forward_mode_matches_finite_differences_and_reverse_mode(dp_functions):
     rng = np.random.default_rng(0)
     u = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.standard_normal(np.shape(x))), args)
     _, jvp = jax.jit(lambda a, u: jax.jvp(f, a, u))(args, u)
-    fd = central_difference(
-        lambda s: float(f(*jax.tree_util.tree_map(lambda a, b: a + s * b, args, u))), 0.0, 1e-4
-    )
+    fd = central_difference(lambda s: float(f(*jax.tree_util.tree_map(lambda a, b: a + s * b, args, u))), 0.0, 1e-4)
     rev = sum(float(jnp.sum(a * b)) for a, b in zip(jax.tree_util.tree_leaves(g(*args)), jax.tree_util.tree_leaves(u)))
     assert abs(float(jvp) - fd) <= 1e-6 * abs(fd)
     assert abs(float(jvp) - rev) <= 1e-10 * abs(rev)
@@ -182,8 +189,9 @@ def test_vmap_of_grad_equals_grad_of_vmap():
 def test_checkpointing_changes_memory_not_gradients(save_every):
     # checkpointed reverse mode recomputes the same forward pass: gradients agree to rounding for every plan
     def loss(p, q0, checkpoint):
-        tr = jl.simulate(Partial(anharmonic, p), q0, jnp.zeros(2), dt=0.01, steps=293, save_every=save_every,
-                         checkpoint=checkpoint)  # fmt: skip
+        tr = jl.simulate(
+            Partial(anharmonic, p), q0, jnp.zeros(2), dt=0.01, steps=293, save_every=save_every, checkpoint=checkpoint
+        )
         return jnp.sum(tr.q**2) + jnp.sum(tr.qdot[..., -1, :])
 
     args = (jnp.asarray(1.3), jnp.array([0.5, -1.0]))
@@ -246,8 +254,13 @@ def test_reverse_mode_memory_is_bounded_by_checkpointing():
     runs = {"auto_1e3": (1000, "auto"), "auto_3e4": (30000, "auto"), "off_1e4": (10000, "off")}
     env = {**os.environ, "XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=false"}
     procs = {
-        k: subprocess.Popen([sys.executable, "-c", MEMORY_CHILD, str(s), str(batch), c], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+        k: subprocess.Popen(
+            [sys.executable, "-c", MEMORY_CHILD, str(s), str(batch), c],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         for k, (s, c) in runs.items()
     }
     res = {}

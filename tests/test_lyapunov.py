@@ -44,8 +44,15 @@ def test_linear_system_exponent_is_its_eigenvalue(method, rtol):
     # ẍ = k x: the tangent evolves by exp(A t), so λ(T) = ln|exp(A T) δ0| / T exactly, and λ → √k
     k, dt, steps = 4.0, 0.01, 1000
     d0 = np.array([1.0, 0.0])
-    lam = jl.lyapunov_exponent(Partial(inverted_oscillator, k), jnp.array([0.1]), jnp.array([0.0]), dt=dt,
-                               steps=steps, method=method, tangent=d0)  # fmt: skip
+    lam = jl.lyapunov_exponent(
+        Partial(inverted_oscillator, k),
+        jnp.array([0.1]),
+        jnp.array([0.0]),
+        dt=dt,
+        steps=steps,
+        method=method,
+        tangent=d0,
+    )
     T = dt * steps
     A = np.array([[0.0, 1.0], [k, 0.0]])
     exact = np.log(np.linalg.norm(scipy.linalg.expm(A * T) @ d0)) / T
@@ -64,8 +71,9 @@ def test_integrable_motion_has_zero_exponent():
 def test_integrable_shear_decays_like_log_t_over_t():
     # pendulum libration: the period depends on the energy, so |δx| grows linearly in t (shear, no exponential
     # growth): |δx(t)| / t = exp(λ(t) t) / t levels off and λ(t) ≈ (ln t + const) / t
-    lam, t, running = jl.lyapunov_exponent(pendulum, jnp.array([1.0]), jnp.array([0.0]), dt=0.05, steps=20000,
-                                           renormalize_every=20, return_history=True)  # fmt: skip
+    lam, t, running = jl.lyapunov_exponent(
+        pendulum, jnp.array([1.0]), jnp.array([0.0]), dt=0.05, steps=20000, renormalize_every=20, return_history=True
+    )
     t, running = np.asarray(t), np.asarray(running)
     late = t >= 100.0
     per_t = np.exp(running[late] * t[late]) / t[late]
@@ -81,8 +89,11 @@ def test_chaotic_double_pendulum_positive_and_matches_two_trajectory_estimate():
     q0, v0 = jnp.array([2.0, 2.5]), jnp.array([0.0, 0.0])
     dt, block, n_blocks = 0.01, 10, 100
     d0 = jnp.array([1.0, -0.5, 0.3, 0.2]) / jnp.linalg.norm(jnp.array([1.0, -0.5, 0.3, 0.2]))
-    lam = float(jl.lyapunov_exponent(double_pendulum, q0, v0, dt=dt, steps=block * n_blocks,
-                                     renormalize_every=block, tangent=d0))  # fmt: skip
+    lam = float(
+        jl.lyapunov_exponent(
+            double_pendulum, q0, v0, dt=dt, steps=block * n_blocks, renormalize_every=block, tangent=d0
+        )
+    )
 
     @jax.jit
     def flow(x):

@@ -49,8 +49,9 @@ SWEEP_CHILD = textwrap.dedent(
             err = max(err, float(jnp.max(jnp.abs(ref.q - tr.q[i]))), float(jnp.max(jnp.abs(ref.qdot - tr.qdot[i]))))
             assert np.array_equal(np.asarray(ref.t), np.asarray(tr.t))
         shards = {s.device.id for s in tr.q.addressable_shards}
+        rows = [s.data.shape[0] for s in tr.q.addressable_shards]
         out[f"P{P}"] = {"shape": list(tr.q.shape), "err": err, "devices": len(shards),
-                        "spec": list(tr.q.sharding.spec), "shard_rows": [s.data.shape[0] for s in tr.q.addressable_shards]}
+                        "spec": list(tr.q.sharding.spec), "shard_rows": rows}
     print(json.dumps(out))
     """
 )
@@ -62,7 +63,9 @@ def test_sweep_sharded_over_four_devices_matches_one_by_one():
         **os.environ,
         "XLA_FLAGS": "--xla_force_host_platform_device_count=4 --xla_cpu_enable_concurrency_optimized_scheduler=false",
     }
-    out = subprocess.run([sys.executable, "-c", SWEEP_CHILD], capture_output=True, text=True, env=env, timeout=240)
+    out = subprocess.run(
+        [sys.executable, "-c", SWEEP_CHILD], capture_output=True, text=True, env=env, timeout=240, check=False
+    )
     assert out.returncode == 0, out.stderr
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["devices"] == 4
@@ -94,8 +97,9 @@ def test_sweep_single_device_closed_form():
 
 def test_sweep_bad_inputs():
     with pytest.raises(ValueError, match="leading size"):
-        jl.sweep(lambda p: model(p["a"]), {"a": jnp.ones(3), "b": jnp.ones(2)}, jnp.ones(1), jnp.zeros(1),
-                 dt=0.01, steps=10)  # fmt: skip
+        jl.sweep(
+            lambda p: model(p["a"]), {"a": jnp.ones(3), "b": jnp.ones(2)}, jnp.ones(1), jnp.zeros(1), dt=0.01, steps=10
+        )
     with pytest.raises(ValueError, match="scalar"):
         jl.sweep(model, jnp.asarray(1.0), jnp.ones(1), jnp.zeros(1), dt=0.01, steps=10)
     with pytest.raises(ValueError, match=r"\(P, n\)"):
