@@ -64,6 +64,17 @@ def cartesian_pendulum_eom(q, qdot, t):
     return jnp.stack([-k * q[0], -k * q[1] - G])
 
 
+def cartesian_pendulum_project(q, qdot, iters=2):
+    """The projection the engine's ``RK4()`` applies, hand-written for ``M = I``, ``J = 2 (x, y)``: ``iters`` Newton
+    steps ``q ← q − Jᵀ C / (J Jᵀ)``, then ``q̇ ← q̇ − Jᵀ (J q̇) / (J Jᵀ)``."""
+    for _ in range(iters):
+        c = q[0] ** 2 + q[1] ** 2 - 1.0
+        s = c / (4 * (q[0] ** 2 + q[1] ** 2))
+        q = jnp.stack([q[0] - 2 * q[0] * s, q[1] - 2 * q[1] * s])
+    s = (q[0] * qdot[0] + q[1] * qdot[1]) / (q[0] ** 2 + q[1] ** 2)
+    return q, jnp.stack([qdot[0] - q[0] * s, qdot[1] - q[1] * s])
+
+
 def cartesian_pendulum_state(batch: int, dtype=np.float64, seed: int = 0):
     """Bobs on the unit circle at angles in ``[−2, 2]`` from the bottom, with tangential rates in ``[−2, 2]``."""
     rng = np.random.default_rng(seed)
@@ -93,8 +104,9 @@ def chain_state(n: int, batch: int, dtype=np.float64, seed: int = 0):
 # --- routes -----------------------------------------------------------------------------------------------------
 
 
-def rk4_scan(eom, q, v, dt, steps):
-    """Classical RK4 on ``q̇ = v``, ``v̇ = eom(q, v, t)`` in ``lax.scan``, final state only."""
+def rk4_scan(eom, q, v, dt, steps, project=None):
+    """Classical RK4 on ``q̇ = v``, ``v̇ = eom(q, v, t)`` in ``lax.scan``, final state only; ``project(q, v)`` after
+    each step when given."""
 
     def body(carry, k):
         q, v = carry
@@ -106,15 +118,17 @@ def rk4_scan(eom, q, v, dt, steps):
         a4 = eom(q + dt * (v + h * a2), v + dt * a3, t + dt)
         q = q + (dt / 6) * (v + 2 * (v + h * a1) + 2 * (v + h * a2) + (v + dt * a3))
         v = v + (dt / 6) * (a1 + 2 * a2 + 2 * a3 + a4)
+        if project is not None:
+            q, v = project(q, v)
         return (q, v), None
 
     return jax.lax.scan(body, (q, v), jnp.arange(steps, dtype=q.dtype))[0]
 
 
 @functools.cache
-def hand_route(eom, dt: float, steps: int):
+def hand_route(eom, dt: float, steps: int, project=None):
     """The hand-written EOM with the same RK4, ``vmap`` over the batch and ``jit``: ``(q0, v0) -> (q, v)``."""
-    return jax.jit(jax.vmap(lambda q, v: rk4_scan(eom, q, v, jnp.asarray(dt, q.dtype), steps)))
+    return jax.jit(jax.vmap(lambda q, v: rk4_scan(eom, q, v, jnp.asarray(dt, q.dtype), steps, project)))
 
 
 def engine_route(L, dt: float, steps: int, **options):
@@ -189,8 +203,9 @@ def numpy_rk4(eom, q, v, dt, steps):
     return q, v
 
 
-def scipy_double_pendulum(q0, v0, t1, rtol=1e-10, atol=1e-12):
-    """SciPy ``solve_ivp`` (RK45), one trajectory at a time, on the closed-form EOM in NumPy."""
+def scipy_double_pendulum(q0, v0, t1, rtol=1e-11, atol=1e-13, method="RK45"):
+    """SciPy ``solve_ivp``, one trajectory at a time, on the closed-form EOM in NumPy. The default tolerance gives
+    about the error of RK4 at ``dt = 1e-3`` over ``t = 1`` (``~1e-11``), so both do the same job."""
     from scipy.integrate import solve_ivp
 
     def rhs(t, y):
@@ -203,7 +218,7 @@ def scipy_double_pendulum(q0, v0, t1, rtol=1e-10, atol=1e-12):
 
     out = []
     for q, v in zip(q0, v0):
-        sol = solve_ivp(rhs, (0.0, t1), np.concatenate([q, v]), rtol=rtol, atol=atol)
+        sol = solve_ivp(rhs, (0.0, t1), np.concatenate([q, v]), method=method, rtol=rtol, atol=atol)
         out.append(sol.y[:, -1])
     out = np.asarray(out)
     return out[:, :2], out[:, 2:]

@@ -159,26 +159,20 @@ def el_terms(L: Callable, forces: Callable | None, q, qdot, t):
     """``(M, f)`` with ``M q̈ = f`` the Euler–Lagrange equations:
     ``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q``.
 
-    For small programs (``use_entries``) the entries come from ``_el_entries``. Beyond, one ``linearize`` of ``∂L/∂q̇`` gives
-    both: its tangent along ``(0, eᵢ, 0)`` is the column ``i`` of ``M`` and along ``(q̇, 0, 1)`` it is the Coriolis
-    and explicit-time term, so the primal is computed once.
+    For small programs (``use_entries``) the entries come from ``_el_entries``. Beyond, on arrays: ``M`` is
+    forward-over-reverse (``jacfwd`` of ``∂L/∂q̇`` in ``q̇`` alone) and the Coriolis and explicit-time term one
+    ``jvp`` of ``∂L/∂q̇`` along ``(q̇, 1)`` in ``(q, t)``. (Pushing all ``n + 1`` tangents through one ``linearize``
+    in ``(q, q̇, t)`` costs more: ``n`` of them carry zero ``q``-tangents through the whole linear map.)
     """
     t = _t(t, q)
-    n = q.shape[-1]
     if use_entries(L, q, qdot, t):
         M, f = _el_entries(L, forces, q, qdot, t)
         return jnp.stack([jnp.stack(row) for row in M]), jnp.stack(f)
-    p_of = lambda q_, v_, t_: jax.grad(L, argnums=1)(q_, v_, t_)
-    Lq = jax.grad(L, argnums=0)(q, qdot, t)
-    _, lin = jax.linearize(p_of, q, qdot, t)
-    eye = jnp.eye(n, dtype=q.dtype)
-    tq = jnp.concatenate([jnp.zeros((n, n), q.dtype), qdot[None]], axis=0)
-    tv = jnp.concatenate([eye, jnp.zeros((1, n), q.dtype)], axis=0)
-    tt = jnp.concatenate([jnp.zeros((n,), q.dtype), jnp.ones((1,), q.dtype)])
-    cols = jax.vmap(lin)(tq, tv, tt)  # (n+1, n)
-    M = cols[:n].T
+    grad_v = jax.grad(L, argnums=1)
+    M = jax.jacfwd(grad_v, argnums=1)(q, qdot, t)
     M = 0.5 * (M + M.T)
-    f = Lq - cols[n] + _force(forces, q, qdot, t)
+    dp = jax.jvp(lambda q_, t_: grad_v(q_, qdot, t_), (q, t), (qdot, jnp.ones_like(t)))[1]
+    f = jax.grad(L, argnums=0)(q, qdot, t) - dp + _force(forces, q, qdot, t)
     return M, f
 
 
