@@ -15,8 +15,8 @@ from ._dynamics import (
 )
 from ._fit import FitResult as FitResult, default_optimizer as default_optimizer, fit as fit
 from ._integrators import AbstractIntegrator as AbstractIntegrator, RK4 as RK4, Variational as Variational
-from ._lyapunov import flow_jacobian as flow_jacobian, lyapunov_exponent as lyapunov_exponent
 from ._io import load_trajectory as load_trajectory, save_trajectory as save_trajectory
+from ._lyapunov import flow_jacobian as flow_jacobian, lyapunov_exponent as lyapunov_exponent
 from ._plot import animate as animate, plot_trajectory as plot_trajectory
 from ._project import project as project
 from ._simulate import Trajectory as Trajectory, simulate as simulate
