@@ -42,7 +42,9 @@ def check_initial_state(L, C, Q, D, q, qdot, t, *, data, static) -> None:
     n = q.shape[-1]
     out = jax.eval_shape(L, q[0], qdot[0], t)
     if not hasattr(out, "shape") or out.shape != ():
-        raise ValueError(f"the Lagrangian must return a scalar, but L(q, qdot, t) returned shape {getattr(out, 'shape', type(out))}")
+        raise ValueError(
+            f"the Lagrangian must return a scalar, but L(q, qdot, t) returned shape {getattr(out, 'shape', type(out))}"
+        )
     if Q is not None:
         fshape = jax.eval_shape(Q, q[0], qdot[0], t).shape
         if fshape != (n,):

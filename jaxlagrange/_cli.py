@@ -927,7 +927,8 @@ def _cmd_fit(args) -> int:
         f"{this}: fitting {', '.join(names)} to {t.size} observed states"
         + (f" × {B} trajectories" if B > 1 else "")
         + f" (t = {t[0]:g} → {t[-1]:g}{'' if traj.qdot is not None else ', positions only'})"
-        + f" with {method}, dt = {dt:g}, windows of {min(args.window, t.size - 1)} intervals, {steps} {args.optimizer} steps"
+        + f" with {method}, dt = {dt:g}, windows of {min(args.window, t.size - 1)} intervals,"
+        + f" {steps} {args.optimizer} steps"
     )
     if kept:
         print("fixed: " + " ".join(f"{k}={_shown(v)}" for k, v in kept.items()))

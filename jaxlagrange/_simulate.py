@@ -78,9 +78,7 @@ def _scan_saves(save, carry, n: int, block: int | None):
     return carry, ys
 
 
-@functools.partial(
-    jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan")
-)
+@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan"))
 def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, plan):
     L, C, Q, D = combine(data, static)
     problem = Problem(L, C, Q, D)
@@ -135,7 +133,9 @@ def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, in
     elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
         c = int(checkpoint)
     else:
-        raise ValueError(f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}")
+        raise ValueError(
+            f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
+        )
     if save_every > c:
         return None, _near_divisor(save_every, c)
     return _near_divisor(steps // save_every, max(1, c // save_every)), None
@@ -215,7 +215,7 @@ def simulate(
         dtype = jnp.result_type(float)
     q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
     if q0.ndim < 1:
-        raise ValueError(f"q0 must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
+        raise ValueError("q0 must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
     if q0.shape != qdot0.shape:
         raise ValueError(f"q0 and qdot0 must have the same shape, got {q0.shape} and {qdot0.shape}")
     batch, n = q0.shape[:-1], q0.shape[-1]

@@ -60,7 +60,7 @@ class System:
             return 0
         return int(jax.eval_shape(self.constraints, jnp.asarray(self.q0), 0.0).shape[0])
 
-    def replace(self, **changes) -> "System":
+    def replace(self, **changes) -> System:
         return dataclasses.replace(self, **changes)
 
 

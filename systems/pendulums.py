@@ -228,8 +228,9 @@ def _driven_params(name, m1, m2, l, g, A, omega):
 
 def driven_pendulum(*, m1=1.0, m2=1.0, l=1.0, g=9.81, A=0.2, omega=5.0, phi0=0.3, phidot0=0.0) -> jl.System:
     """Plane pendulum whose support is driven horizontally, ``x = A cos ωt``: one coordinate ``φ`` and an
-    explicitly time-dependent Lagrangian (seed; see ``driven_pendulum_lagrangian``). The default drive, ``ω ≈ 1.6 √(g/l)``
-    with a fifth of the rod length as amplitude, pushes the swing well away from a simple oscillation."""
+    explicitly time-dependent Lagrangian (seed; see ``driven_pendulum_lagrangian``). The default drive,
+    ``ω ≈ 1.6 √(g/l)`` with a fifth of the rod length as amplitude, pushes the swing well away from a simple
+    oscillation."""
     name = "driven_pendulum"
     p = _driven_params(name, m1, m2, l, g, A, omega)
     return jl.System(

@@ -24,7 +24,9 @@ def test_cyclic_coordinate_found_and_its_momentum_conserved():
     tr = jl.simulate(kepler_cylindrical, q0, v0, dt=1e-3, steps=3000, save_every=300)
     p_theta = tr.q[:, 0] ** 2 * tr.qdot[:, 1]  # closed form m ρ² θ̇
     np.testing.assert_allclose(p_theta, p_theta[0], rtol=1e-9)
-    np.testing.assert_allclose(jax.vmap(jl.momenta(kepler_cylindrical), (0, 0, None))(tr.q, tr.qdot, 0.0)[:, 1], p_theta, rtol=1e-13)
+    np.testing.assert_allclose(
+        jax.vmap(jl.momenta(kepler_cylindrical), (0, 0, None))(tr.q, tr.qdot, 0.0)[:, 1], p_theta, rtol=1e-13
+    )
 
 
 def test_noether_charge_of_rotations_is_angular_momentum():
@@ -35,5 +37,7 @@ def test_noether_charge_of_rotations_is_angular_momentum():
     np.testing.assert_allclose(Jz(r0, v0, 0.0), r0[0] * v0[1] - r0[1] * v0[0])
     tr = jl.simulate(L, r0, v0, dt=1e-3, steps=2000, method="variational", save_every=200)
     Js = jax.vmap(Jz, (0, 0, None))(tr.q, tr.qdot, 0.0)
-    np.testing.assert_allclose(Js, Js[0], rtol=1e-11)  # the variational integrator conserves it exactly (discrete Noether)
+    np.testing.assert_allclose(
+        Js, Js[0], rtol=1e-11
+    )  # the variational integrator conserves it exactly (discrete Noether)
     assert jl.cyclic_coordinates(L, r0, v0) == ()

@@ -50,7 +50,7 @@ def test_no_drift_over_1e5_coarse_steps(method):
     Cdot = np.asarray(2 * jnp.sum(tr.q * tr.qdot, axis=-1))
     E = np.asarray(jax.vmap(jl.energy(cart_pendulum), (0, 0, None))(tr.q, tr.qdot, 0.0))
     rel = np.abs(E - E[0]) / np.abs(E[0])
-    print(f"{method}: max|C| {np.abs(C).max():.2e}, max|dC/dt| {np.abs(Cdot).max():.2e}, max rel energy err {rel.max():.2e}")
+    print(f"{method}: max|C| {np.abs(C).max():.2e}, max|dC/dt| {np.abs(Cdot).max():.2e}, energy err {rel.max():.2e}")
     assert np.abs(C).max() <= 1e-10
     assert np.abs(Cdot).max() <= 1e-8
     assert tr.multipliers.shape == (tr.t.shape[0], 1)

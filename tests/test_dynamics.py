@@ -14,7 +14,10 @@ RNG = np.random.default_rng(0)
 def _generic_sympy():
     """A non-separable, explicitly time-dependent Lagrangian with a velocity-dependent (magnetic-like) term."""
     q1, q2, v1, v2, t = sp.symbols("q1 q2 v1 v2 t")
-    T = sp.Rational(1, 2) * ((2 + sp.cos(q2)) * v1**2 + (1 + q1**2 / 4) * v2**2) + sp.Rational(3, 10) * sp.sin(q1 - q2) * v1 * v2
+    T = (
+        sp.Rational(1, 2) * ((2 + sp.cos(q2)) * v1**2 + (1 + q1**2 / 4) * v2**2)
+        + sp.Rational(3, 10) * sp.sin(q1 - q2) * v1 * v2
+    )
     A = q1 * q2 * v2 * sp.cos(t) + sp.sin(q2) * v1 * t
     V = q1**2 * (1 + sp.Rational(1, 2) * sp.sin(2 * t)) + sp.cos(q2) * q1
     return (q1, q2), (v1, v2), t, T + A - V
@@ -36,7 +39,9 @@ def sympy_eom():
     a = sp.symbols(f"a0:{n}")
     # d/dt ∂L/∂v along the curve, with q̈ = a
     p = [sp.diff(L, v) for v in vs]
-    dp = [sum(sp.diff(pi, qj) * vj + sp.diff(pi, vj) * aj for qj, vj, aj in zip(qs, vs, a)) + sp.diff(pi, t) for pi in p]
+    dp = [
+        sum(sp.diff(pi, qj) * vj + sp.diff(pi, vj) * aj for qj, vj, aj in zip(qs, vs, a)) + sp.diff(pi, t) for pi in p
+    ]
     eqs = [dpi - sp.diff(L, qi) for dpi, qi in zip(dp, qs)]
     sol = sp.solve(eqs, a, dict=True)[0]
     acc = sp.lambdify((qs, vs, t), [sol[ai] for ai in a], "numpy")
@@ -69,7 +74,9 @@ def test_residual_vanishes_on_accelerations_and_forces_enter_with_sign():
     Q = lambda x, xd, t: -c * xd  # noqa: E731
     x, xd = jnp.array([0.7]), jnp.array([-1.1])
     np.testing.assert_allclose(jl.accelerations(L, forces=Q)(x, xd, 0.0), (-k * x - c * xd) / m, rtol=1e-14)
-    np.testing.assert_allclose(jl.euler_lagrange_residual(L, forces=Q)(x, xd, (-k * x - c * xd) / m, 0.0), 0.0, atol=1e-14)
+    np.testing.assert_allclose(
+        jl.euler_lagrange_residual(L, forces=Q)(x, xd, (-k * x - c * xd) / m, 0.0), 0.0, atol=1e-14
+    )
 
 
 def test_gauge_transformation_leaves_eom_unchanged():
@@ -82,7 +89,9 @@ def test_gauge_transformation_leaves_eom_unchanged():
 
     for _ in range(5):
         q, v, t = jnp.array(RNG.normal(size=2)), jnp.array(RNG.normal(size=2)), float(RNG.normal())
-        np.testing.assert_allclose(jl.accelerations(Lg)(q, v, t), jl.accelerations(_generic_jax)(q, v, t), rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(
+            jl.accelerations(Lg)(q, v, t), jl.accelerations(_generic_jax)(q, v, t), rtol=1e-11, atol=1e-12
+        )
 
 
 def test_point_transform_cylindrical_matches_seed():

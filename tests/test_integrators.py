@@ -28,7 +28,9 @@ def double_pendulum(q, v, t, m1=1.0, m2=1.5, l1=1.0, l2=0.8):
 def driven_pendulum(q, v, t, m2=1.0, l=1.0, A=0.3, w=2.5):
     # the seed's pendulum with driven support x = A cos ωt (explicitly time-dependent)
     phi, dphi = q[0], v[0]
-    return 0.5 * m2 * (-2 * l * A * w * jnp.sin(w * t) * dphi * jnp.cos(phi) + l**2 * dphi**2) + m2 * G * l * jnp.cos(phi)
+    return 0.5 * m2 * (-2 * l * A * w * jnp.sin(w * t) * dphi * jnp.cos(phi) + l**2 * dphi**2) + m2 * G * l * jnp.cos(
+        phi
+    )
 
 
 def _reference(L, q0, v0, T):
@@ -57,7 +59,9 @@ def test_convergence_order(method, order, dts, system):
     ref = _reference(L, q0, v0, T)
     errs = []
     for dt in dts:
-        tr = jl.simulate(L, jnp.array(q0), jnp.array(v0), dt=dt, steps=round(T / dt), method=method, save_every=round(T / dt))
+        tr = jl.simulate(
+            L, jnp.array(q0), jnp.array(v0), dt=dt, steps=round(T / dt), method=method, save_every=round(T / dt)
+        )
         y = np.concatenate([tr.q[-1], tr.qdot[-1]])
         errs.append(np.max(np.abs(y - ref)))
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
@@ -72,7 +76,7 @@ def test_variational_energy_bounded_over_1e5_steps():
     E = jax.vmap(jl.energy(double_pendulum), (0, 0, None))(tr.q, tr.qdot, 0.0)
     rel = np.abs(np.asarray(E - E[0]) / E[0])
     first, second = rel[: len(rel) // 2].max(), rel[len(rel) // 2 :].max()
-    print(f"variational 1e5 steps: max relative energy error {rel.max():.3e} (first half {first:.3e}, second {second:.3e})")
+    print(f"variational 1e5 steps: max rel energy error {rel.max():.3e} (halves {first:.3e}, {second:.3e})")
     assert rel.max() < 5e-3
     # no secular drift: the second half's envelope is no larger than the first's (with margin for oscillation)
     assert second < 1.5 * first

@@ -44,7 +44,11 @@ def test_rolling_disk_rolls_on_a_circle():
 def _sympy_rolling_disk(m, R):
     q = sp.symbols("q0:4", real=True)
     v = sp.symbols("v0:4", real=True)
-    L = sp.Rational(1, 2) * m * (v[0] ** 2 + v[1] ** 2) + sp.Rational(1, 8) * m * R**2 * v[2] ** 2 + sp.Rational(1, 4) * m * R**2 * v[3] ** 2
+    L = (
+        sp.Rational(1, 2) * m * (v[0] ** 2 + v[1] ** 2)
+        + sp.Rational(1, 8) * m * R**2 * v[2] ** 2
+        + sp.Rational(1, 4) * m * R**2 * v[3] ** 2
+    )
     D = [v[0] - R * v[3] * sp.cos(q[2]), v[1] - R * v[3] * sp.sin(q[2])]
     return q, v, L, D
 
@@ -52,7 +56,11 @@ def _sympy_rolling_disk(m, R):
 def _sympy_knife_edge(m, I, g, alpha):
     q = sp.symbols("q0:3", real=True)
     v = sp.symbols("v0:3", real=True)
-    L = sp.Rational(1, 2) * m * (v[0] ** 2 + v[1] ** 2) + sp.Rational(1, 2) * I * v[2] ** 2 + m * g * sp.sin(alpha) * q[0]
+    L = (
+        sp.Rational(1, 2) * m * (v[0] ** 2 + v[1] ** 2)
+        + sp.Rational(1, 2) * I * v[2] ** 2
+        + m * g * sp.sin(alpha) * q[0]
+    )
     D = [v[0] * sp.sin(q[2]) - v[1] * sp.cos(q[2])]
     return q, v, L, D
 
@@ -61,7 +69,11 @@ def _sympy_knife_edge(m, I, g, alpha):
     "name,params,builder",
     [
         ("rolling_disk", {"m": 1.3, "R": 0.4}, lambda p: _sympy_rolling_disk(p["m"], p["R"])),
-        ("knife_edge", {"m": 0.9, "I": 0.3, "g": 9.7, "alpha": 0.35}, lambda p: _sympy_knife_edge(p["m"], p["I"], p["g"], p["alpha"])),
+        (
+            "knife_edge",
+            {"m": 0.9, "I": 0.3, "g": 9.7, "alpha": 0.35},
+            lambda p: _sympy_knife_edge(p["m"], p["I"], p["g"], p["alpha"]),
+        ),
     ],
 )
 def test_velocity_constrained_catalog_matches_sympy(name, params, builder):

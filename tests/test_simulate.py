@@ -15,7 +15,13 @@ def pendulum(p, q, v, t):
 
 
 def L_dp(q, v, t):
-    return 1.0 * v[0] ** 2 + 0.5 * v[1] ** 2 + jnp.cos(q[0] - q[1]) * v[0] * v[1] + 2 * 9.81 * jnp.cos(q[0]) + 9.81 * jnp.cos(q[1])
+    return (
+        1.0 * v[0] ** 2
+        + 0.5 * v[1] ** 2
+        + jnp.cos(q[0] - q[1]) * v[0] * v[1]
+        + 2 * 9.81 * jnp.cos(q[0])
+        + 9.81 * jnp.cos(q[1])
+    )
 
 
 P = {"m": 1.0, "l": 1.0, "g": 9.81}
@@ -78,7 +84,9 @@ def test_new_parameter_values_do_not_recompile():
 def test_small_angle_pendulum_matches_closed_form():
     # φ(t) = φ₀ cos(√(g/l) t) for small φ₀ (harmonic limit of the plane pendulum).
     phi0 = 1e-4
-    tr = jl.simulate(jax.tree_util.Partial(pendulum, P), jnp.array([phi0]), jnp.array([0.0]), dt=1e-3, steps=2000, save_every=100)
+    tr = jl.simulate(
+        jax.tree_util.Partial(pendulum, P), jnp.array([phi0]), jnp.array([0.0]), dt=1e-3, steps=2000, save_every=100
+    )
     np.testing.assert_allclose(tr.q[:, 0], phi0 * np.cos(np.sqrt(9.81) * np.asarray(tr.t)), atol=1e-10)
 
 
@@ -108,6 +116,7 @@ def test_time_dependent_lagrangian_uses_t0():
 
 
 # --- bad input: each gets a ValueError that names the problem -------------------------------------------------
+
 
 def _sim(**kw):
     args = dict(L=L_dp, q0=jnp.array([1.0, 0.5]), qdot0=jnp.zeros(2), dt=0.01, steps=10)
