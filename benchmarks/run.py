@@ -1,8 +1,8 @@
 """Run the speed suite: the engine against hand-written JAX, SymPy, SciPy and diffrax; scaling with the number of
 coordinates; compile time; reverse mode; float32. Prints one table and writes ``benchmarks/RESULTS.md``.
 
-    python benchmarks/run.py            # the full suite (about 10 minutes on 2 cores)
-    python benchmarks/run.py --quick    # smaller batches and fewer steps (about 3 minutes)
+    python benchmarks/run.py            # the full suite (about 5 minutes on 2 cores)
+    python benchmarks/run.py --quick    # smaller batches and fewer steps (about 2 minutes)
 
 Timings on a shared machine are noisy, so every comparison runs its routes side by side in one process,
 alternating them, and reports the median over repeats of the per-round ratio. Runs that compile from scratch
@@ -117,8 +117,9 @@ def machine() -> str:
         pass
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     return (
-        f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; Python {platform.python_version()}, "
-        f"jax {jax.__version__}, numpy {np.__version__}; load average at start {load}"
+        f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; "
+        f"Python {platform.python_version()}, jax {jax.__version__}, numpy {np.__version__}; "
+        f"load average at start {load}"
     )
 
 
@@ -408,7 +409,8 @@ def main():
     lines = [
         "# jaxlagrange speed benchmarks",
         "",
-        f"`python benchmarks/run.py{' --quick' if quick else ''}` on {datetime.date.today().isoformat()}, {elapsed / 60:.1f} min.",
+        f"`python benchmarks/run.py{' --quick' if quick else ''}` on {datetime.date.today().isoformat()}, "
+        f"{elapsed / 60:.1f} min.",
         "",
         f"Machine: {info}. float64 unless stated; ratios are medians of per-round ratios, routes alternated;",
         "M steps/s = batch × steps / second.",
