@@ -13,7 +13,14 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import _el_entries, _t, el_terms, use_entries
+from ._dynamics import (
+    _el_entries,
+    _mass_entries,
+    _t,
+    el_terms,
+    mass_matrix,
+    use_entries,
+)
 from ._linalg import cho_solve, cholesky, ldl_solve_entries
 from ._scalarize import scalarize
 from ._system import resolve, resolve_velocity
@@ -176,16 +183,33 @@ def constraint_forces(
     return F
 
 
-def project_state(M_of, C, q, qdot, t, iters: int, D=None):
+def project_state(L, C, q, qdot, t, iters: int, D=None):
     """Mass-weighted projection onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0`` (and ``D(q, q̇, t) = 0``).
 
     Positions: ``iters`` Newton steps ``q ← q − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ C(q)``, the smallest correction in the kinetic
-    metric. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Aᵀ (A M⁻¹ Aᵀ)⁻¹ r`` with ``A`` and ``r`` the
-    stacked velocity-level constraints and their residuals. ``M`` is taken once at the incoming state: it only
-    weights the correction, the fixed point is the same.
+    metric ``M = ∂²L/∂q̇²``. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Aᵀ (A M⁻¹ Aᵀ)⁻¹ r`` with ``A``
+    and ``r`` the stacked velocity-level constraints and their residuals. ``M`` is taken once at the incoming
+    state: it only weights the correction, the fixed point is the same. For small ``n`` this runs on scalar
+    entries (as ``constrained_accelerations`` does), so XLA fuses it into a few loops over the batch.
     """
     t = _t(t, q)
-    Lc = cholesky(M_of(q, qdot, t))
+    n = q.shape[-1]
+    if use_entries(L, q, qdot, t):
+        M = _mass_entries(L, q, qdot, t)
+
+        def correct(x, A, r):
+            Y = ldl_solve_entries(M, A)
+            S = [[_dot(A[a], Y[c]) for c in range(len(A))] for a in range(len(A))]
+            (mu,) = ldl_solve_entries(S, [r])
+            return jnp.stack([x[i] - _dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
+
+        if C is not None:
+            for _ in range(iters):
+                c, A, _, _ = _constraint_entries(C, None, q, qdot, t)
+                q = correct(q, A, c)
+        _, A, d, _ = _constraint_entries(C, D, q, qdot, t)
+        return q, correct(qdot, A, d)
+    Lc = cholesky(mass_matrix(L)(q, qdot, t))
 
     def correct(x, J, r):
         MJt = cho_solve(Lc, J.T)

@@ -34,8 +34,11 @@ def momenta(L: Callable) -> Callable:
 def mass_matrix(L: Callable) -> Callable:
     """``M(q, q̇, t) = ∂²L/∂q̇∂q̇``, shape ``(n, n)``."""
     p = momenta(L)
+    L_, _, _ = resolve(L)
 
     def M(q, qdot, t):
+        if use_entries(L_, q, qdot, t):
+            return jnp.stack([jnp.stack(row) for row in _mass_entries(L_, q, qdot, _t(t, q))])
         return jax.jacfwd(p, argnums=1)(q, qdot, t)
 
     return M
@@ -211,7 +214,6 @@ def accelerations(
         return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t, D)[0]
 
     def a(q, qdot, t):
-        M, f = el_terms(L, forces, q, qdot, t)
-        return cho_solve(cholesky(M), f)
+        return el_accelerations(L, forces, q, qdot, t)
 
     return a

@@ -8,7 +8,6 @@ import jax
 import jax.numpy as jnp
 
 from ._constraints import project_state
-from ._dynamics import mass_matrix
 from ._system import resolve, resolve_velocity
 
 
@@ -36,7 +35,7 @@ def project(
     qdot = jnp.asarray(qdot, dtype=q.dtype)
     if q.shape != qdot.shape:
         raise ValueError(f"q and qdot must have the same shape, got {q.shape} and {qdot.shape}")
-    f = lambda a, b: project_state(mass_matrix(L), constraints, a, b, t, iters, D)  # noqa: E731
+    f = lambda a, b: project_state(L, constraints, a, b, t, iters, D)  # noqa: E731
     for _ in range(q.ndim - 1):
         f = jax.vmap(f)
     return f(q, qdot)

@@ -92,6 +92,11 @@ def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, plan
             k, s = carry
             return k + 1, integrator.step(problem, s, t0 + k * dt, dt)
 
+        if block is not None or chunk is not None:
+            # reverse mode then recomputes each step next to its transpose instead of storing the step's
+            # intermediates across the segment: faster on CPU, and a segment costs its carries only
+            step = jax.checkpoint(step)
+
         def save(carry, _):
             carry = _scan_steps(step, carry, save_every, chunk)
             return carry, integrator.observe(problem, carry[1])

@@ -14,8 +14,7 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 
 from .._constraints import constrained_accelerations, project_state
-from .._dynamics import el_terms, mass_matrix
-from .._linalg import cho_solve, cholesky
+from .._dynamics import el_accelerations, mass_matrix
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,8 +32,7 @@ class Problem:
 
     def accelerations(self, q, qdot, t):
         if not self.constrained:
-            M, f = el_terms(self.lagrangian, self.forces, q, qdot, t)
-            return cho_solve(cholesky(M), f)
+            return el_accelerations(self.lagrangian, self.forces, q, qdot, t)
         return self.solve(q, qdot, t)[0]
 
     def multipliers(self, q, qdot, t):
@@ -50,7 +48,7 @@ class Problem:
         return mass_matrix(self.lagrangian)(q, qdot, t)
 
     def project(self, q, qdot, t, iters):
-        return project_state(self.mass, self.constraints, q, qdot, t, iters, self.velocity_constraints)
+        return project_state(self.lagrangian, self.constraints, q, qdot, t, iters, self.velocity_constraints)
 
 
 @dataclasses.dataclass(frozen=True)
