@@ -64,7 +64,7 @@ def cartesian_pendulum_eom(q, qdot, t):
     return jnp.stack([-k * q[0], -k * q[1] - G])
 
 
-def cartesian_pendulum_project(q, qdot, iters=2):
+def cartesian_pendulum_project(q, qdot, iters=1):
     """The projection the engine's ``RK4()`` applies, hand-written for ``M = I``, ``J = 2 (x, y)``: ``iters`` Newton
     steps ``q ← q − Jᵀ C / (J Jᵀ)``, then ``q̇ ← q̇ − Jᵀ (J q̇) / (J Jᵀ)``."""
     for _ in range(iters):

@@ -256,7 +256,7 @@ def main():
     table.add(sec, "hand-written ẍ = −(v² − g y) x / l², same RK4", msteps(B, S, res["hand"]["time"]), "1.00")
     table.add(
         sec,
-        "jl.simulate, RK4 projecting (project_iters=2)",
+        "jl.simulate, RK4 projecting (project_iters=1, the default)",
         msteps(B, S, res["p2"]["time"]),
         f"{res['p2']['ratio']:.2f}",
     )

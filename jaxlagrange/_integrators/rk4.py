@@ -17,7 +17,8 @@ class RK4(AbstractIntegrator):
     ``project_iters=0`` turns projection off, and the constraint error then grows as ``O(dt⁴)`` per unit time.
     """
 
-    project_iters: int = 2
+    # One Newton step suffices: after an RK4 step the residual is O(dt⁵), and Newton squares it to rounding.
+    project_iters: int = 1
     order = 4
 
     def init(self, problem, q, qdot, t):
