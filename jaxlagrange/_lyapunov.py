@@ -15,24 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import combine, is_tracer, partition
-from ._simulate import simulate
+from ._simulate import check_run_inputs, simulate
 from ._system import resolve, resolve_velocity
 
 
 def _check_common(q0, qdot0, dt, steps):
-    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not is_tracer(dt):
-        dt_val = np.asarray(dt)
-        if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
-            raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-    q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
-    dtype = jnp.result_type(q0, qdot0)
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.result_type(float)
-    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
-    if q0.ndim < 1 or q0.shape != qdot0.shape:
-        raise ValueError(f"q0 and qdot0 must have the same shape (..., n), got {q0.shape} and {qdot0.shape}")
+    q0, qdot0, dtype = check_run_inputs(q0, qdot0, dt, steps)
     if not is_tracer(q0, qdot0) and not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
         raise ValueError("q0 and qdot0 must be finite")
     return q0, qdot0, dtype

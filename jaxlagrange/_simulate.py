@@ -155,6 +155,28 @@ def _near_divisor(n: int, target: int) -> int:
     return min(divisors, key=lambda d: abs(math.log(d / target)))
 
 
+def check_run_inputs(q0, qdot0, dt, steps):
+    """Check ``steps``, ``dt`` (when concrete) and the shapes of ``q0``/``q̇0``; return them as arrays of their
+    common floating dtype, with that dtype."""
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    if not is_tracer(dt):
+        dt_val = np.asarray(dt)
+        if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
+            raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
+    q0 = jnp.asarray(q0)
+    qdot0 = jnp.asarray(qdot0)
+    dtype = jnp.result_type(q0, qdot0)
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
+    if q0.ndim < 1:
+        raise ValueError("q0 must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
+    if q0.shape != qdot0.shape:
+        raise ValueError(f"q0 and qdot0 must have the same shape, got {q0.shape} and {qdot0.shape}")
+    return q0, qdot0, dtype
+
+
 def simulate(
     L: Callable,
     q0,
@@ -202,27 +224,11 @@ def simulate(
             "velocity (nonholonomic) constraints need method='rk4': the variational integrator handles holonomic "
             "constraints only"
         )
-    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
+    q0, qdot0, dtype = check_run_inputs(q0, qdot0, dt, steps)
     if not isinstance(save_every, (int, np.integer)) or save_every < 1 or steps % save_every:
         raise ValueError(f"save_every must be a positive integer that divides steps={steps}, got {save_every!r}")
     steps, save_every = int(steps), int(save_every)
     plan = _auto_chunk(steps, save_every, checkpoint)
-    if not is_tracer(dt):
-        dt_val = np.asarray(dt)
-        if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
-            raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-
-    q0 = jnp.asarray(q0)
-    qdot0 = jnp.asarray(qdot0)
-    dtype = jnp.result_type(q0, qdot0)
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.result_type(float)
-    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
-    if q0.ndim < 1:
-        raise ValueError("q0 must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
-    if q0.shape != qdot0.shape:
-        raise ValueError(f"q0 and qdot0 must have the same shape, got {q0.shape} and {qdot0.shape}")
     batch, n = q0.shape[:-1], q0.shape[-1]
     qf, vf = q0.reshape(-1, n), qdot0.reshape(-1, n)
     t0 = jnp.asarray(t0, dtype)
