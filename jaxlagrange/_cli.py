@@ -61,14 +61,14 @@ class Source:
 
 def _catalog() -> dict:
     try:
-        import systems
+        from jaxlagrange import systems
     except ImportError as e:
-        raise CLIError(f"the system catalog (package 'systems') cannot be imported: {e}") from None
+        raise CLIError(f"the system catalog (jaxlagrange.systems) cannot be imported: {e}") from None
     catalog = getattr(systems, "catalog", None)
     if catalog is None:
         # Seen with an editable install made before systems/ had an __init__.py: a namespace package is found.
         where = ", ".join(getattr(systems, "__path__", [])) or "?"
-        raise CLIError(f"the package 'systems' found at {where} has no catalog(); reinstall jaxlagrange")
+        raise CLIError(f"the jaxlagrange.systems found at {where} has no catalog(); reinstall jaxlagrange")
     return catalog()
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import jaxlagrange as jl
-import systems
+from jaxlagrange import systems
 
 RNG = np.random.default_rng(11)
 DT, STEPS, SAVE = 1e-3, 300, 30

@@ -8,7 +8,7 @@ import pytest
 import sympy as sp
 
 import jaxlagrange as jl
-import systems
+from jaxlagrange import systems
 
 RTOL = 1e-10
 HALF = sp.Rational(1, 2)

@@ -17,7 +17,7 @@ def test_cyclic_coordinate_found_and_its_momentum_conserved():
     q0, v0 = jnp.array([1.0, 0.0, 0.2]), jnp.array([0.1, 0.9, 0.0])
     assert jl.cyclic_coordinates(kepler_cylindrical, q0, v0) == (1,)
     # the rolling constraint acts on x and y, and phi: only the heading keeps its momentum
-    import systems
+    from jaxlagrange import systems
 
     disk = systems.catalog()["rolling_disk"]()
     assert jl.cyclic_coordinates(disk, disk.q0, disk.qdot0) == (2,)

@@ -8,7 +8,7 @@ import pytest
 import sympy as sp
 
 import jaxlagrange as jl
-import systems
+from jaxlagrange import systems
 
 
 def test_knife_edge_on_inclined_plane():

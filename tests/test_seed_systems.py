@@ -7,8 +7,8 @@ import pytest
 from jax.tree_util import Partial
 
 import jaxlagrange as jl
-import systems
-from systems import central, em
+from jaxlagrange import systems
+from jaxlagrange.systems import central, em
 
 RNG = np.random.default_rng(7)
 TWO_PI = 2.0 * np.pi
