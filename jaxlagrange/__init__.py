@@ -4,11 +4,10 @@ Write ``L(q, qdot, t)``; mass matrices, Euler–Lagrange accelerations, multipli
 autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, differentiable integrators.
 """
 
+from importlib import metadata as _metadata
+
 from ._conserved import cyclic_coordinates as cyclic_coordinates
 from ._conserved import noether_charge as noether_charge
-from ._constraints import constraint_forces as constraint_forces
-from ._constraints import multipliers as multipliers
-from ._dynamics import accelerations as accelerations
 from ._dynamics import energy as energy
 from ._dynamics import euler_lagrange_residual as euler_lagrange_residual
 from ._dynamics import mass_matrix as mass_matrix
@@ -23,14 +22,22 @@ from ._io import load_trajectory as load_trajectory
 from ._io import save_trajectory as save_trajectory
 from ._lyapunov import flow_jacobian as flow_jacobian
 from ._lyapunov import lyapunov_exponent as lyapunov_exponent
+from ._motion import accelerations as accelerations
+from ._motion import constraint_forces as constraint_forces
+from ._motion import multipliers as multipliers
 from ._plot import animate as animate
 from ._plot import plot_trajectory as plot_trajectory
+from ._progress import AbstractProgressMeter as AbstractProgressMeter
+from ._progress import NoProgressMeter as NoProgressMeter
+from ._progress import TqdmProgressMeter as TqdmProgressMeter
 from ._project import project as project
-from ._simulate import Trajectory as Trajectory
 from ._simulate import simulate as simulate
 from ._sweep import sweep as sweep
 from ._system import System as System
+from ._trajectory import SimulationError as SimulationError
+from ._trajectory import Trajectory as Trajectory
+from ._trajectory import raise_if_failed as raise_if_failed
 from ._transforms import compose as compose
 from ._transforms import point_transform as point_transform
 
-__version__ = "0.1.0"
+__version__ = _metadata.version("jaxlagrange")

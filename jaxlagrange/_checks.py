@@ -1,35 +1,189 @@
-"""Value checks on concrete initial states, run once before integration (never on tracers)."""
+"""Every input check of the package, in one place: ``simulate``, ``sweep``, ``fit``, ``lyapunov_exponent`` and
+``flow_jacobian`` all call these.
+
+Structural checks (types, shapes, counts) always run: they only need shapes, and ``jax.eval_shape`` gives those
+without running anything. Value checks (finite, mass matrix, constraint residual) need concrete values, so they run
+only when every value involved is concrete: the inputs, the problem's array leaves and any tracer a Lagrangian
+closes over. A closure over a traced parameter (``lambda q, v, t: R**2 * ...`` inside ``jax.grad``) cannot be seen
+from outside, so the computed quantities themselves are inspected: when they come back as tracers, the value
+checks are skipped, never crashed on.
+"""
 
 from __future__ import annotations
 
 import functools
+import math
+import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._constraints import constraint_terms, stacked_terms
-from ._dynamics import mass_matrix
-from ._pytree import combine, is_tracer
+from ._dynamics import mass
+from ._integrators.base import constraint_tolerance
+from ._problem import Problem
+from ._pytree import combine, is_tracer, partition
 
 
-def constraint_tolerance(dtype) -> float:
-    """How far off ``C = 0`` an initial state may be: ``10⁴ ε`` of the dtype (2e-12 in float64, 1e-3 in float32)."""
-    return float(1e4 * jnp.finfo(dtype).eps)
+def check_steps(steps, name: str = "steps") -> int:
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {steps!r}")
+    return int(steps)
+
+
+def check_dt(dt, dtype=None) -> None:
+    """``dt`` positive and finite, also after rounding to ``dtype`` (a float32 ``dt`` of 1e-50 is 0)."""
+    if is_tracer(dt):
+        return
+    dt_val = np.asarray(dt)
+    if dt_val.shape != () or not np.issubdtype(dt_val.dtype, np.number) or np.iscomplexobj(dt_val):
+        raise ValueError(f"dt must be a positive, finite real scalar, got {dt!r}")
+    if not np.isfinite(dt_val) or not dt_val > 0:
+        raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
+    if dtype is not None:
+        cast = np.asarray(dt_val, dtype=dtype)
+        if not np.isfinite(cast) or not cast > 0:
+            raise ValueError(f"dt = {dt!r} rounds to {cast!r} in {np.dtype(dtype).name}: choose a dt that it can hold")
+
+
+def check_time(t0, name: str = "t0") -> None:
+    if is_tracer(t0):
+        return
+    t_val = np.asarray(t0)
+    if t_val.shape != () or not np.isfinite(t_val):
+        raise ValueError(f"{name} must be a finite scalar, got {t0!r}")
+
+
+def check_save_every(save_every, steps: int) -> int:
+    if (
+        not isinstance(save_every, (int, np.integer))
+        or isinstance(save_every, bool)
+        or save_every < 1
+        or steps % save_every
+    ):
+        raise ValueError(f"save_every must be a positive integer that divides steps={steps}, got {save_every!r}")
+    return int(save_every)
+
+
+def check_states(q0, qdot0, *, names=("q0", "qdot0")):
+    """``q0``/``q̇0`` as arrays of their common floating dtype, shape ``(..., n)`` with ``n ≥ 1``; returns
+    ``(q0, qdot0, dtype)``. Non-finite concrete values are refused."""
+    try:
+        q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
+    except TypeError as e:
+        raise ValueError(f"{names[0]} and {names[1]} must be arrays of numbers: {e}") from None
+    dtype = jnp.result_type(q0, qdot0)
+    if jnp.issubdtype(dtype, jnp.complexfloating):
+        raise ValueError(f"{names[0]} and {names[1]} must be real, got dtype {dtype}")
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
+    if q0.ndim < 1:
+        raise ValueError(f"{names[0]} must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
+    if q0.shape != qdot0.shape:
+        raise ValueError(f"{names[0]} and {names[1]} must have the same shape, got {q0.shape} and {qdot0.shape}")
+    if q0.shape[-1] == 0:
+        raise ValueError(f"{names[0]} has no coordinates (shape {q0.shape}): need n >= 1")
+    if 0 in q0.shape:
+        raise ValueError(f"{names[0]} has an empty batch (shape {q0.shape})")
+    if not is_tracer(q0, qdot0):
+        for name, x in zip(names, (q0, qdot0)):
+            bad = ~np.all(np.isfinite(np.asarray(x)), axis=-1)
+            if bad.any():
+                raise ValueError(f"{name} contains non-finite values (NaN or inf){_where(bad)}")
+    return q0, qdot0, dtype
+
+
+def memory_limit() -> int:
+    """The default cap on a run's output: half the physical memory (``jl.simulate(max_output_bytes=...)``)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def _size(n_bytes: float) -> str:
+    for unit, k in (("TB", 4), ("GB", 3), ("MB", 2), ("kB", 1)):
+        if n_bytes >= 1000**k:
+            return f"{n_bytes / 1000**k:.3g} {unit}"
+    return f"{int(n_bytes)} B"
+
+
+def check_output_size(batch: int, saves: int, n: int, m: int, dtype, limit, save_every: int) -> None:
+    """Refuse, before anything is traced, a run whose saved output (``q``, ``q̇``, multipliers) cannot fit."""
+    limit = memory_limit() if limit is None else limit
+    itemsize = np.dtype(dtype).itemsize
+    need = batch * saves * (2 * n + m) * itemsize
+    if need > limit:
+        per_save = batch * (2 * n + m) * itemsize
+        fit = max(1, int(limit // max(per_save, 1)))
+        raise ValueError(
+            f"the output would take {_size(need)} ({batch} trajectories × {saves} saved states × {2 * n + m} "
+            f"values × {itemsize} bytes), more than the limit of {_size(limit)}: save fewer states with "
+            f"save_every (at most {fit} saves fit, e.g. save_every={save_every * math.ceil(saves / fit)} or a "
+            "divisor of steps near it), or raise max_output_bytes"
+        )
+
+
+def check_structure(problem: Problem, q, qdot, t) -> int:
+    """Shapes of ``L``, ``C``, ``Q``, ``D`` at one state ``(n,)``; returns the number of constraint rows ``m``."""
+    n = q.shape[-1]
+
+    def shape_of(name, f, *args):
+        try:
+            out = jax.eval_shape(f, *args)
+        except (TypeError, IndexError, AttributeError) as e:
+            raise ValueError(f"{name} failed on a state of shape ({n},): {type(e).__name__}: {e}") from None
+        if not isinstance(out, jax.ShapeDtypeStruct):
+            raise ValueError(f"{name} must return one array, got {type(out).__name__}")
+        return out
+
+    out = shape_of("the Lagrangian L(q, qdot, t)", problem.lagrangian, q, qdot, t)
+    if out.shape != ():
+        raise ValueError(f"the Lagrangian must return a scalar, but L(q, qdot, t) returned shape {out.shape}")
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise ValueError(
+            f"the Lagrangian must return a real floating-point scalar, but L(q, qdot, t) returned dtype {out.dtype}"
+        )
+    if problem.forces is not None:
+        f = shape_of("forces Q(q, qdot, t)", problem.forces, q, qdot, t)
+        if f.shape != (n,):
+            raise ValueError(f"forces Q(q, qdot, t) must return shape ({n},), got {f.shape}")
+    m = 0
+    if problem.constraints is not None:
+        c = shape_of("constraints C(q, t)", lambda a, b: jnp.asarray(problem.constraints(a, b)), q, t)
+        if len(c.shape) != 1 or c.shape[0] < 1:
+            raise ValueError(f"constraints C(q, t) must return shape (m,) with m >= 1, got {c.shape}")
+        m += c.shape[0]
+    if problem.velocity_constraints is not None:
+        D = problem.velocity_constraints
+        d = shape_of("velocity_constraints D(q, qdot, t)", lambda a, b, s: jnp.asarray(D(a, b, s)), q, qdot, t)
+        if len(d.shape) != 1 or d.shape[0] < 1:
+            raise ValueError(f"velocity_constraints D(q, qdot, t) must return shape (k,) with k >= 1, got {d.shape}")
+        m += d.shape[0]
+    if m >= n:
+        raise ValueError(f"{m} constraints on {n} coordinates leave no freedom: need m < n")
+    return m
+
+
+def initial_quantities(problem: Problem, q, qdot, t) -> dict:
+    """What the value checks look at, for states ``(B, n)``: eigenvalues and finiteness of ``M``, and for
+    constraints their values, velocity-level residuals and the singular values of their Jacobian."""
+    M = jax.vmap(lambda a, b: mass(problem, a, b, t))(q, qdot)
+    Ms = 0.5 * (M + jnp.swapaxes(M, -1, -2))
+    out = {"eig": jnp.linalg.eigvalsh(Ms), "finite_M": jnp.all(jnp.isfinite(M), axis=(-1, -2))}
+    if problem.constraints is not None:
+        out["c"] = jax.vmap(lambda a, b: constraint_terms(problem.constraints, a, b, t)[0])(q, qdot)
+    if problem.constrained:
+        A, d, _ = jax.vmap(lambda a, b: stacked_terms(problem, a, b, t))(q, qdot)
+        out.update(cdot=d, sv=jnp.linalg.svd(A, compute_uv=False), Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
+    return out
 
 
 @functools.partial(jax.jit, static_argnames=("static",))
 def _initial_quantities(data, q, qdot, t, *, static):
-    L, C, _, D = combine(data, static)
-    M = jax.vmap(mass_matrix(L), in_axes=(0, 0, None))(q, qdot, t)
-    eig = jnp.linalg.eigvalsh(0.5 * (M + jnp.swapaxes(M, -1, -2)))
-    out = {"eig": eig, "finite_M": jnp.all(jnp.isfinite(M), axis=(-1, -2))}
-    if C is not None:
-        out["c"] = jax.vmap(lambda a, b: constraint_terms(C, a, b, t)[0])(q, qdot)
-    if C is not None or D is not None:
-        A, d, _ = jax.vmap(lambda a, b: stacked_terms(C, D, a, b, t))(q, qdot)
-        out.update(cdot=d, sv=jnp.linalg.svd(A, compute_uv=False), Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
-    return out
+    return initial_quantities(combine(data, static), q, qdot, t)
 
 
 def _where(bad) -> str:
@@ -37,57 +191,45 @@ def _where(bad) -> str:
     return "" if bad.size == 1 else f" (batch element {idx[0]}, {idx.size} of {bad.size} affected)"
 
 
-def check_initial_state(L, C, Q, D, q, qdot, t, *, data, static) -> None:
+def check_initial_state(problem: Problem, q, qdot, t) -> None:
     """Raise ``ValueError`` naming the problem for a bad initial state ``q, qdot`` of shape ``(B, n)``."""
     n = q.shape[-1]
-    out = jax.eval_shape(L, q[0], qdot[0], t)
-    if not hasattr(out, "shape") or out.shape != ():
-        raise ValueError(
-            f"the Lagrangian must return a scalar, but L(q, qdot, t) returned shape {getattr(out, 'shape', type(out))}"
-        )
-    if Q is not None:
-        fshape = jax.eval_shape(Q, q[0], qdot[0], t).shape
-        if fshape != (n,):
-            raise ValueError(f"forces Q(q, qdot, t) must return shape ({n},), got {fshape}")
-    m = 0
-    if C is not None:
-        cshape = jax.eval_shape(C, q[0], t).shape
-        if len(cshape) != 1 or cshape[0] < 1:
-            raise ValueError(f"constraints C(q, t) must return shape (m,) with m >= 1, got {cshape}")
-        m += cshape[0]
-    if D is not None:
-        dshape = jax.eval_shape(D, q[0], qdot[0], t).shape
-        if len(dshape) != 1 or dshape[0] < 1:
-            raise ValueError(f"velocity_constraints D(q, qdot, t) must return shape (k,) with k >= 1, got {dshape}")
-        m += dshape[0]
-    if m >= n:
-        raise ValueError(f"{m} constraints on {n} coordinates leave no freedom: need m < n")
-    if is_tracer(q, qdot, t, data):
+    check_structure(problem, q[0], qdot[0], t)
+    if is_tracer(q, qdot, t):
         return
-    qn, vn = np.asarray(q), np.asarray(qdot)
-    for name, x in (("q0", qn), ("qdot0", vn)):
-        bad = ~np.all(np.isfinite(x), axis=-1)
-        if bad.any():
-            raise ValueError(f"{name} contains non-finite values (NaN or inf){_where(bad)}")
-    res = jax.tree_util.tree_map(np.asarray, _initial_quantities(data, q, qdot, t, static=static))
+    data, static = partition(problem)
+    res = _initial_quantities(data, q, qdot, t, static=static)
+    if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
+        return
+    res = jax.tree_util.tree_map(np.asarray, res)
+    check_quantities(problem, res, np.asarray(q), np.asarray(qdot), n)
+
+
+def check_quantities(problem: Problem, res: dict, qn, vn, n: int) -> None:
+    """The value checks on ``initial_quantities`` (NumPy arrays, leading axis the batch)."""
     if not res["finite_M"].all():
         raise ValueError(f"the mass matrix ∂²L/∂q̇² is not finite at the initial state{_where(~res['finite_M'])}")
     eig = res["eig"]
     scale = np.maximum(np.max(np.abs(eig), axis=-1), np.finfo(eig.dtype).tiny)
     tol = 100 * n * np.finfo(eig.dtype).eps
-    neg = eig[..., 0] < -tol * scale
-    if neg.any():
-        raise ValueError(
-            "the mass matrix ∂²L/∂q̇² is indefinite at the initial state (smallest eigenvalue "
-            f"{eig[neg][0, 0]:.3g}){_where(neg)}: the kinetic term must be positive definite"
-        )
-    sing = eig[..., 0] <= tol * scale
+    sing = np.min(np.abs(eig), axis=-1) <= tol * scale
     if sing.any():
+        small = eig[sing][0][np.argmin(np.abs(eig[sing][0]))]
         raise ValueError(
-            "the mass matrix ∂²L/∂q̇² is singular at the initial state (smallest eigenvalue "
-            f"{eig[sing][0, 0]:.3g}){_where(sing)}: some coordinate has no kinetic term, or coordinates are degenerate"
+            f"the mass matrix ∂²L/∂q̇² is singular at the initial state (eigenvalue {small:.3g}){_where(sing)}: "
+            "some coordinate has no kinetic term, or coordinates are degenerate"
+            + ("; solver='pinv' gives least-squares accelerations" if problem.solver != "pinv" else "")
         )
-    if C is None and D is None:
+    if problem.solver == "cholesky":
+        notpd = eig[..., 0] < -tol * scale
+        if notpd.any():
+            kind = "negative definite" if np.all(eig[notpd][0] < 0) else "indefinite"
+            raise ValueError(
+                f"the mass matrix ∂²L/∂q̇² is {kind} at the initial state (smallest eigenvalue "
+                f"{eig[notpd][0, 0]:.3g}){_where(notpd)}: the default solver='cholesky' needs it positive "
+                "definite; use solver='lu' for any invertible mass matrix"
+            )
+    if not problem.constrained:
         return
     sv = res["sv"]
     rank_tol = max(sv.shape[-1], n) * np.finfo(sv.dtype).eps * 1e3
@@ -97,8 +239,8 @@ def check_initial_state(L, C, Q, D, q, qdot, t, *, data, static) -> None:
             "the constraints are not independent at the initial state: the Jacobian ∂C/∂q has rank < "
             f"{sv.shape[-1]} (singular values {np.array2string(sv[deficient][0], precision=3)}){_where(deficient)}"
         )
-    ctol = constraint_tolerance(q.dtype)
-    off = np.max(np.abs(res["c"]), axis=-1) if C is not None else np.zeros(qn.shape[0])
+    ctol = constraint_tolerance(qn.dtype)
+    off = np.max(np.abs(res["c"]), axis=-1) if "c" in res else np.zeros(qn.shape[0])
     bad = off > ctol * np.maximum(1.0, np.max(np.abs(qn), axis=-1))
     if bad.any():
         raise ValueError(

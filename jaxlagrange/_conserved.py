@@ -7,8 +7,8 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
-from ._dynamics import _t, momenta
-from ._system import resolve
+from ._dynamics import momenta
+from ._problem import as_time, make_problem
 
 
 def noether_charge(L: Callable, generator: Callable) -> Callable:
@@ -18,11 +18,10 @@ def noether_charge(L: Callable, generator: Callable) -> Callable:
     Examples: ``δq = e_i`` for a cyclic coordinate ``q^i`` gives its momentum ``p_i``; ``δr = ẑ × r`` for a
     rotation about ``z`` gives the angular momentum ``L_z``.
     """
-    L, _, _ = resolve(L)
-    p = momenta(L)
+    p = momenta(make_problem(L).lagrangian)
 
     def J(q, qdot, t):
-        return jnp.dot(p(q, qdot, t), generator(q, _t(t, q)))
+        return jnp.dot(p(q, qdot, t), generator(q, as_time(t, q)))
 
     return J
 

@@ -1,40 +1,38 @@
-"""Holonomic constraints ``C_α(q, t) = 0`` by Lagrange multipliers.
+"""Holonomic constraints ``C_α(q, t) = 0`` (and velocity constraints ``D(q, q̇, t) = 0``) by Lagrange multipliers.
 
 Sign as in the seed: ``L̃ = L + λ^α C_α``, so ``∂L/∂q − d/dt ∂L/∂q̇ + λ^α ∂C_α/∂q + Q = 0``, i.e.
 ``M q̈ = f + Jᵀ λ`` with ``J = ∂C/∂q``. Differentiating ``C`` twice along the motion,
 ``C̈ = J q̈ + b = 0`` with ``b = q̇ᵀ C_qq q̇ + 2 C_qt q̇ + C_tt``. Eliminating ``q̈`` gives the Schur complement
-system ``(J M⁻¹ Jᵀ) λ = −(J M⁻¹ f + b)``, solved with the same Cholesky routine as ``M``.
+system ``(J M⁻¹ Jᵀ) λ = −(J M⁻¹ f + b)``. Velocity constraints ``D = A(q, t) q̇ + a(q, t)`` add rows ``A = ∂D/∂q̇``
+below ``J`` with bias ``b = (∂D/∂q) q̇ + ∂D/∂t``.
+
+This module uses ``_dynamics`` (the unconstrained terms), never the reverse.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import (
-    _el_entries,
-    _mass_entries,
-    _t,
-    el_terms,
-    mass_matrix,
-    use_entries,
-)
-from ._linalg import cho_solve, cholesky, ldl_solve_entries
-from ._scalarize import scalarize
-from ._system import resolve, resolve_velocity
+from ._dynamics import el_terms, mass
+from ._entries import constraint_entries, dot, el_entries
+from ._linalg import solve, solve_entries
+from ._problem import Problem, as_time
 
 
 def constraint_terms(C, q, qdot, t):
     """``(C, J, Ċ, b)``: the constraint values, ``J = ∂C/∂q``, ``Ċ = J q̇ + ∂C/∂t`` and ``b = C̈ − J q̈``."""
-    t = _t(t, q)
+    t = as_time(t, q)
     one = jnp.ones_like(t)
-    c = C(q, t)
-    J = jax.jacfwd(C, argnums=0)(q, t)
+
+    def Cf(q_, t_):
+        return jnp.asarray(C(q_, t_), dtype=q.dtype)
+
+    c = Cf(q, t)
+    J = jax.jacfwd(Cf, argnums=0)(q, t)
 
     def cdot(q_, t_):
-        return jax.jvp(C, (q_, t_), (qdot, one))[1]
+        return jax.jvp(Cf, (q_, t_), (qdot, one))[1]
 
     cd, b = jax.jvp(cdot, (q, t), (qdot, one))
     return c, J, cd, b
@@ -43,183 +41,95 @@ def constraint_terms(C, q, qdot, t):
 def velocity_constraint_terms(D, q, qdot, t):
     """``(A, d, b)`` for velocity constraints ``D(q, q̇, t) = A(q, t) q̇ + a(q, t) = 0``: ``A = ∂D/∂q̇``, the value
     ``d = D(q, q̇, t)`` and ``b = Ḋ − A q̈ = (∂D/∂q) q̇ + ∂D/∂t`` (one ``jvp`` along ``(q̇, 0, 1)``)."""
-    t = _t(t, q)
-    A = jax.jacfwd(D, argnums=1)(q, qdot, t)
-    d, b = jax.jvp(D, (q, qdot, t), (qdot, jnp.zeros_like(qdot), jnp.ones_like(t)))
+    t = as_time(t, q)
+
+    def Df(a, v, s):
+        return jnp.asarray(D(a, v, s), dtype=q.dtype)
+
+    A = jax.jacfwd(Df, argnums=1)(q, qdot, t)
+    d, b = jax.jvp(Df, (q, qdot, t), (qdot, jnp.zeros_like(qdot), jnp.ones_like(t)))
     return A, d, b
 
 
-def stacked_terms(C, D, q, qdot, t):
-    """``(A, d, b)`` for holonomic ``C`` and velocity constraints ``D`` together: rows ``[J; ∂D/∂q̇]`` of the
+def stacked_terms(problem: Problem, q, qdot, t, *, holonomic_only: bool = False):
+    """``(A, d, b)`` for the holonomic and velocity constraints together: rows ``[J; ∂D/∂q̇]`` of the
     velocity-level constraints ``A q̇ + … = d``, and the bias ``b`` of their time derivative ``A q̈ + b = 0``."""
     rows = []
-    if C is not None:
-        _, J, cd, b = constraint_terms(C, q, qdot, t)
+    if problem.constraints is not None:
+        _, J, cd, b = constraint_terms(problem.constraints, q, qdot, t)
         rows.append((J, cd, b))
-    if D is not None:
-        rows.append(velocity_constraint_terms(D, q, qdot, t))
+    if problem.velocity_constraints is not None and not holonomic_only:
+        rows.append(velocity_constraint_terms(problem.velocity_constraints, q, qdot, t))
     A, d, b = (jnp.concatenate(x, axis=0) for x in zip(*rows))
     return A, d, b
 
 
-def _dot(xs, ys):
-    out = xs[0] * ys[0]
-    for x, y in zip(xs[1:], ys[1:]):
-        out = out + x * y
-    return out
-
-
-def _constraint_entries(C, D, q, qdot, t):
-    """``(c, A, d, b)``: the values ``c = C(q, t)`` and the ``(A, d, b)`` of ``stacked_terms``, as lists of scalars
-    (rows of ``A``), by forward mode on the scalarized constraints (``scalarize``): column ``i`` of ``J = ∂C/∂q``
-    is a ``jvp`` in the scalar ``q_i`` alone, as in ``_el_entries``."""
-    n = q.shape[-1]
-    qs = [q[i] for i in range(n)]
-    vs = [qdot[i] for i in range(n)]
-    one = jnp.ones((), q.dtype)
-    one_t = jnp.ones_like(t)
-    c, A, d, b = [], [], [], []
-
-    def put(xs, i, x):
-        return xs[:i] + [x] + xs[i + 1 :]
-
-    if C is not None:
-        Cg = scalarize(C, q, t)
-
-        def Cs(qs_, t_):
-            return list(Cg(qs_, t_)[0])
-
-        cols = [jax.jvp(lambda x, i=i: Cs(put(qs, i, x), t), (qs[i],), (one,))[1] for i in range(n)]
-        A += [[cols[i][a] for i in range(n)] for a in range(len(cols[0]))]
-
-        def cdot(qs_, t_):
-            return jax.jvp(Cs, (qs_, t_), (vs, one_t))[1]
-
-        c += Cs(qs, t)
-        cd, bb = jax.jvp(cdot, (qs, t), (vs, one_t))
-        d += cd
-        b += bb
-    if D is not None:
-        Dg = scalarize(D, q, qdot, t)
-
-        def Ds(qs_, vs_, t_):
-            return list(Dg(qs_, vs_, t_)[0])
-
-        cols = [jax.jvp(lambda x, i=i: Ds(qs, put(vs, i, x), t), (vs[i],), (one,))[1] for i in range(n)]
-        A += [[cols[i][a] for i in range(n)] for a in range(len(cols[0]))]
-        dd, bb = jax.jvp(lambda qs_, t_: Ds(qs_, vs, t_), (qs, t), (vs, one_t))
-        d += dd
-        b += bb
-    return c, A, d, b
-
-
-def constrained_accelerations(L, C, forces, q, qdot, t, D=None):
+def constrained_accelerations(problem: Problem, q, qdot, t):
     """``(q̈, λ)`` solving ``M q̈ = f + Aᵀλ``, ``A q̈ + b = 0``, with ``A = J`` (and the velocity-constraint rows
-    ``∂D/∂q̇`` below it when ``D`` is given).
+    ``∂D/∂q̇`` below it).
 
-    With ``a₀ = M⁻¹ f`` and ``Y = M⁻¹ Aᵀ``: ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``. For small ``n`` every
-    quantity is kept as scalar entries (``_el_entries``, ``ldl_solve_entries``) so that XLA fuses the whole
-    computation into one loop over the batch; otherwise the same equations on arrays with Cholesky solves.
-    (The choice is ``use_entries``.)
+    With ``a₀ = M⁻¹ f`` and ``Y = M⁻¹ Aᵀ``: ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``. On the entry route
+    every quantity stays a scalar entry, so that XLA fuses the whole computation into one loop over the batch.
+    The Schur complement ``A Y`` is solved like ``M`` (``problem.solver``).
     """
-    t = _t(t, q)
+    t = as_time(t, q)
+    problem = problem.routed(q, qdot, t)
     n = q.shape[-1]
-    if use_entries(L, q, qdot, t):
-        M, f = _el_entries(L, forces, q, qdot, t)
-        _, A, _, b = _constraint_entries(C, D, q, qdot, t)
+    if problem.route == "entries":
+        M, f = el_entries(problem, q, qdot, t)
+        _, A, _, b = constraint_entries(problem, q, qdot, t)
         m = len(A)
-        a0, *Y = ldl_solve_entries(M, [f] + A)
-        S = [[_dot(A[a], Y[c]) for c in range(m)] for a in range(m)]
-        r = [-(_dot(A[a], a0) + b[a]) for a in range(m)]
-        (lam,) = ldl_solve_entries(S, [r])
-        qdd = [a0[i] + _dot([Y[a][i] for a in range(m)], lam) for i in range(n)]
+        a0, *Y = solve_entries(M, [f] + A, problem.solver)
+        S = [[dot(A[a], Y[c]) for c in range(m)] for a in range(m)]
+        r = [-(dot(A[a], a0) + b[a]) for a in range(m)]
+        (lam,) = solve_entries(S, [r], problem.solver)
+        qdd = [a0[i] + dot([Y[a][i] for a in range(m)], lam) for i in range(n)]
         return jnp.stack(qdd), jnp.stack(lam)
-    M, f = el_terms(L, forces, q, qdot, t)
-    J, _, b = stacked_terms(C, D, q, qdot, t)
-    Lc = cholesky(M)
-    a0 = cho_solve(Lc, f)
-    MJt = cho_solve(Lc, J.T)  # (n, m)
-    S = J @ MJt
-    lam = cho_solve(cholesky(0.5 * (S + S.T)), -(J @ a0 + b))
-    return a0 + MJt @ lam, lam
+    M, f = el_terms(problem, q, qdot, t)
+    A, _, b = stacked_terms(problem, q, qdot, t)
+    a0 = solve(M, f, problem.solver)
+    Y = solve(M, A.T, problem.solver)  # (n, m)
+    S = A @ Y
+    lam = solve(0.5 * (S + S.T), -(A @ a0 + b), problem.solver)
+    return a0 + Y @ lam, lam
 
 
-def multipliers(
-    L: Callable,
-    constraints: Callable | None = None,
-    forces: Callable | None = None,
-    *,
-    velocity_constraints: Callable | None = None,
-) -> Callable:
-    """``λ(q, q̇, t)``, shape ``(m,)``: the Lagrange multipliers of ``L̃ = L + λ^α C_α``.
-
-    For the plane pendulum in Cartesian coordinates, ``λ = −(m / 2l²)(ẋ² + ẏ² − g y)``. With velocity
-    constraints, their multipliers follow the holonomic ones (shape ``(m + k,)``).
-    """
-    L, constraints, forces = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
-    if constraints is None and D is None:
-        raise ValueError("multipliers needs constraints: pass constraints=C or a System that has them")
-    return lambda q, qdot, t: constrained_accelerations(L, constraints, forces, q, qdot, t, D)[1]
-
-
-def constraint_forces(
-    L: Callable,
-    constraints: Callable | None = None,
-    forces: Callable | None = None,
-    *,
-    velocity_constraints: Callable | None = None,
-) -> Callable:
-    """``F(q, q̇, t) = λ^α ∂C_α/∂q``, shape ``(n,)``: the generalized force that holds the motion on ``C = 0``
-    (plus ``λ^β ∂D_β/∂q̇`` for velocity constraints ``D``)."""
-    L, constraints, forces = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
-    lam = multipliers(L, constraints, forces, velocity_constraints=D)
-
-    def F(q, qdot, t):
-        A = stacked_terms(constraints, D, q, qdot, t)[0]
-        return A.T @ lam(q, qdot, t)
-
-    return F
-
-
-def project_state(L, C, q, qdot, t, iters: int, D=None):
+def project_state(problem: Problem, q, qdot, t, iters: int):
     """Mass-weighted projection onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0`` (and ``D(q, q̇, t) = 0``).
 
     Positions: ``iters`` Newton steps ``q ← q − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ C(q)``, the smallest correction in the kinetic
     metric ``M = ∂²L/∂q̇²``. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Aᵀ (A M⁻¹ Aᵀ)⁻¹ r`` with ``A``
     and ``r`` the stacked velocity-level constraints and their residuals. ``M`` is taken once at the incoming
-    state: it only weights the correction, the fixed point is the same. For small ``n`` this runs on scalar
-    entries (as ``constrained_accelerations`` does), so XLA fuses it into a few loops over the batch.
+    state: it only weights the correction, the fixed point is the same.
     """
-    t = _t(t, q)
+    t = as_time(t, q)
+    problem = problem.routed(q, qdot, t)
     n = q.shape[-1]
-    if use_entries(L, q, qdot, t):
-        M = _mass_entries(L, q, qdot, t)
+    if problem.route == "entries":
+        M = el_entries(problem, q, qdot, t, mass_only=True)[0]
 
         def correct(x, A, r):
-            Y = ldl_solve_entries(M, A)
-            S = [[_dot(A[a], Y[c]) for c in range(len(A))] for a in range(len(A))]
-            (mu,) = ldl_solve_entries(S, [r])
-            return jnp.stack([x[i] - _dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
+            Y = solve_entries(M, A, problem.solver)
+            S = [[dot(A[a], Y[c]) for c in range(len(A))] for a in range(len(A))]
+            (mu,) = solve_entries(S, [r], problem.solver)
+            return jnp.stack([x[i] - dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
 
-        if C is not None:
+        if problem.constraints is not None:
             for _ in range(iters):
-                c, A, _, _ = _constraint_entries(C, None, q, qdot, t)
+                c, A, _, _ = constraint_entries(problem, q, qdot, t, holonomic_only=True)
                 q = correct(q, A, c)
-        _, A, d, _ = _constraint_entries(C, D, q, qdot, t)
+        _, A, d, _ = constraint_entries(problem, q, qdot, t)
         return q, correct(qdot, A, d)
-    Lc = cholesky(mass_matrix(L)(q, qdot, t))
+    M = mass(problem, q, qdot, t)
 
-    def correct(x, J, r):
-        MJt = cho_solve(Lc, J.T)
-        S = J @ MJt
-        return x - MJt @ cho_solve(cholesky(0.5 * (S + S.T)), r)
+    def correct(x, A, r):
+        Y = solve(M, A.T, problem.solver)
+        S = A @ Y
+        return x - Y @ solve(0.5 * (S + S.T), r, problem.solver)
 
-    if C is not None:
+    if problem.constraints is not None:
         for _ in range(iters):
-            J = jax.jacfwd(C, argnums=0)(q, t)
-            q = correct(q, J, C(q, t))
-    A, d, _ = stacked_terms(C, D, q, qdot, t)
-    qdot = correct(qdot, A, d)
-    return q, qdot
+            c, J, _, _ = constraint_terms(problem.constraints, q, qdot, t)
+            q = correct(q, J, c)
+    A, d, _ = stacked_terms(problem, q, qdot, t)
+    return q, correct(qdot, A, d)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import energy, momenta
-from ._system import resolve, resolve_velocity
+from ._problem import make_problem
 
 _PROBES = 5
 _RTOL = 1e-9
@@ -50,8 +50,8 @@ def _probe_states(q0, qdot0, seed: int = 0):
 
 def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None, velocity_constraints=None) -> Conservation:
     """Which of energy and the cyclic momenta ``L`` conserves, tested at random states near ``(q0, q̇0)``."""
-    L, C, Q = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
+    problem = make_problem(L, constraints, forces, velocity_constraints)
+    L, C, Q, D = problem.lagrangian, problem.constraints, problem.forces, problem.velocity_constraints
     dtype = jnp.result_type(jnp.asarray(q0), jnp.asarray(qdot0), float)
     q, v, t = (jnp.asarray(x, dtype) for x in _probe_states(q0, qdot0))
     n = q.shape[-1]

@@ -7,6 +7,11 @@ batch. Sizes up to ``_UNROLL`` are fully unrolled (straight-line code); larger s
 blocks of ``_BLOCK`` columns whose body is matrix products plus one unrolled ``_BLOCK × _BLOCK`` block, so compile
 time stays flat as ``n`` grows. ``ldl_solve_entries`` works on scalar entries for the engine's fused small-``n``
 hot path.
+
+``solve``/``solve_entries`` pick the factorization named by a problem's ``solver``: ``"cholesky"`` (symmetric
+positive definite; on entries a square-root-free ``LDLᵀ``, which also solves a negative definite matrix),
+``"lu"`` (partial pivoting, any invertible matrix) and ``"pinv"`` (least squares by the pseudo-inverse, as the
+Lagrangian Neural Networks formula does; that one uses LAPACK's eigendecomposition, see its note).
 """
 
 from __future__ import annotations
@@ -203,11 +208,6 @@ def cho_solve(Lc: jax.Array, b: jax.Array) -> jax.Array:
     return _backward(Lc, _forward(Lc, b))
 
 
-def spd_solve(A: jax.Array, b: jax.Array) -> jax.Array:
-    """``A⁻¹ b`` for symmetric positive definite ``A``."""
-    return cho_solve(cholesky(A), b)
-
-
 def lu_solve(A: jax.Array, b: jax.Array) -> jax.Array:
     """``A⁻¹ b`` by Gaussian elimination without pivoting, for ``(n, n)`` ``A`` and ``(n,)`` ``b``.
 
@@ -249,3 +249,71 @@ def lu_solve(A: jax.Array, b: jax.Array) -> jax.Array:
         return x.at[i].set(s / U[i, i])
 
     return lax.fori_loop(0, n, row, jnp.zeros_like(y))
+
+
+def lu_solve_pivoted(A: jax.Array, b: jax.Array) -> jax.Array:
+    """``A⁻¹ b`` by Gaussian elimination with partial pivoting, for any invertible ``(n, n)`` ``A``; ``b`` is
+    ``(n,)`` or ``(n, k)``.
+
+    Written out (no LAPACK ``getrf``: the deadlock above) as a ``fori_loop`` over the pivot columns on the
+    augmented matrix ``[A | b]``, unrolled for small ``n``. The pivot row is found with ``argmax`` and swapped in
+    with a gather, so under ``vmap`` every batch element pivots on its own.
+    """
+    n = A.shape[-1]
+    vec = b.ndim == 1
+    B = b[:, None] if vec else b
+    Mx = jnp.concatenate([A, B.astype(A.dtype)], axis=1)
+    rows = jnp.arange(n)
+
+    def eliminate(k, Mx):
+        p = jnp.argmax(jnp.where(rows >= k, jnp.abs(Mx[:, k]), -1.0))
+        rk, rp = Mx[k], Mx[p]
+        Mx = Mx.at[p].set(rk).at[k].set(rp)
+        f = jnp.where(rows > k, Mx[:, k] / Mx[k, k], 0.0)
+        return Mx - f[:, None] * Mx[k][None, :]
+
+    Mx = lax.fori_loop(0, n, eliminate, Mx, unroll=n <= _UNROLL)
+    U, Y = Mx[:, :n], Mx[:, n:]
+
+    def back(r, X):
+        i = n - 1 - r
+        return X.at[i].set((Y[i] - U[i] @ X) / U[i, i])
+
+    X = lax.fori_loop(0, n, back, jnp.zeros_like(Y), unroll=n <= _UNROLL)
+    return X[:, 0] if vec else X
+
+
+def pinv_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """``A⁺ b``, the least-squares solution of smallest norm, for a symmetric ``A`` (a mass matrix).
+
+    This is the Lagrangian Neural Networks formula ``q̈ = (∇²_q̇ L)⁺ (…)``: finite for any ``∂²L/∂q̇²``, singular
+    or indefinite, as a freshly initialised network's is. It calls LAPACK (``eigh``): there is no plain-``jnp``
+    eigendecomposition, so under ``vmap`` + ``lax.scan`` on a 2-core CPU prefer small batches or ``"lu"``.
+    """
+    return jnp.linalg.pinv(0.5 * (A + A.T), hermitian=True) @ b
+
+
+def solve(A: jax.Array, b: jax.Array, solver: str = "cholesky") -> jax.Array:
+    """``A⁻¹ b`` (or ``A⁺ b``) by the named ``solver``; ``b`` is ``(n,)`` or ``(n, k)``."""
+    if solver == "cholesky":
+        return cho_solve(cholesky(A), b)
+    if solver == "lu":
+        return lu_solve_pivoted(A, b)
+    if solver == "pinv":
+        return pinv_solve(A, b)
+    raise ValueError(f"unknown solver {solver!r}")
+
+
+def solve_entries(A: list, rhs: list, solver: str = "cholesky") -> list:
+    """``solve`` on entries: ``A`` a nested list of scalars, ``rhs`` a list of right-hand sides (lists of scalars).
+
+    ``"cholesky"`` stays on entries (``ldl_solve_entries``, the fused hot path); the others stack the entries into
+    arrays once and solve there.
+    """
+    if solver == "cholesky":
+        return ldl_solve_entries(A, rhs)
+    n = len(A)
+    Am = jnp.stack([jnp.stack([A[i][j] for j in range(n)]) for i in range(n)])
+    B = jnp.stack([jnp.stack(r) for r in rhs], axis=1)  # (n, k)
+    X = solve(Am, B, solver)
+    return [[X[i, c] for i in range(n)] for c in range(len(rhs))]

@@ -14,48 +14,39 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check_dt, check_initial_state, check_states, check_steps, check_time
+from ._problem import make_problem
 from ._pytree import combine, is_tracer, partition
-from ._simulate import check_run_inputs, simulate
-from ._system import resolve, resolve_velocity
+from ._simulate import simulate
 
 
-def _check_common(q0, qdot0, dt, steps):
-    q0, qdot0, dtype = check_run_inputs(q0, qdot0, dt, steps)
-    if not is_tracer(q0, qdot0) and not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
-        raise ValueError("q0 and qdot0 must be finite")
+def _checked(problem, q0, qdot0, dt, steps, t0):
+    """The shared input checks of ``simulate``, for the Lyapunov tools."""
+    steps = check_steps(steps)
+    q0, qdot0, dtype = check_states(q0, qdot0)
+    check_dt(dt, dtype)
+    check_time(t0)
+    n = q0.shape[-1]
+    check_initial_state(problem, q0.reshape(-1, n), qdot0.reshape(-1, n), jnp.asarray(t0, dtype))
     return q0, qdot0, dtype
 
 
-def _flow(parts, x, t, dt, steps, method):
+def _flow(problem, x, t, dt, steps, method):
     """``Φ``: the state ``(q, q̇)`` stacked as ``(2n,)`` after ``steps`` steps of ``dt`` from ``x`` at ``t``."""
-    L, C, Q, D = parts
     n = x.shape[-1] // 2
-    tr = simulate(
-        L,
-        x[:n],
-        x[n:],
-        dt=dt,
-        steps=steps,
-        t0=t,
-        method=method,
-        constraints=C,
-        forces=Q,
-        velocity_constraints=D,
-        save_every=steps,
-        check=False,
-    )
+    tr = simulate(problem, x[:n], x[n:], dt=dt, steps=steps, t0=t, method=method, save_every=steps, check=False)
     return jnp.concatenate([tr.q[-1], tr.qdot[-1]])
 
 
 @functools.partial(jax.jit, static_argnames=("static", "method", "block", "n_blocks"))
 def _benettin(data, x0, d0, t0, dt, *, static, method, block, n_blocks):
-    parts = combine(data, static)
+    problem = combine(data, static)
 
     def one(x0):
         def renormalize(carry, k):
             x, d, total = carry
             t = t0 + (k * block) * dt
-            x, d = jax.jvp(lambda y: _flow(parts, y, t, dt, block, method), (x,), (d,))
+            x, d = jax.jvp(lambda y: _flow(problem, y, t, dt, block, method), (x,), (d,))
             growth = jnp.linalg.norm(d)
             total = total + jnp.log(growth)
             return (x, d / growth, total), total
@@ -104,12 +95,11 @@ def lyapunov_exponent(
       ``λ`` of shape ``(...)``, in units of 1/time. With ``return_history``: ``(λ, t (K,), λ(t) (..., K))``, the
       estimate ``Σ_{j≤k} ln |δx_j| / t_k`` after each renormalization.
     """
-    q0, qdot0, dtype = _check_common(q0, qdot0, dt, steps)
+    problem = make_problem(L, constraints, forces, velocity_constraints)
+    q0, qdot0, dtype = _checked(problem, q0, qdot0, dt, steps, t0)
     r = renormalize_every
     if not isinstance(r, (int, np.integer)) or isinstance(r, bool) or r < 1 or steps % r:
         raise ValueError(f"renormalize_every must be a positive integer that divides steps={steps}, got {r!r}")
-    L, C, Q = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
     batch, n = q0.shape[:-1], q0.shape[-1]
     x0 = jnp.concatenate([q0, qdot0], axis=-1).reshape(-1, 2 * n)
     if tangent is None:
@@ -120,7 +110,7 @@ def lyapunov_exponent(
     if not is_tracer(tangent) and not np.linalg.norm(np.asarray(tangent)) > 0:
         raise ValueError("tangent must be a non-zero vector")
     tangent = tangent / jnp.linalg.norm(tangent)
-    data, static = partition((L, C, Q, D))
+    data, static = partition(problem)
     totals = _benettin(
         data,
         x0,
@@ -142,8 +132,8 @@ def lyapunov_exponent(
 
 @functools.partial(jax.jit, static_argnames=("static", "method", "steps"))
 def _jacobian(data, x0, t0, dt, *, static, method, steps):
-    parts = combine(data, static)
-    return jax.vmap(jax.jacfwd(lambda x: _flow(parts, x, t0, dt, steps, method)))(x0)
+    problem = combine(data, static)
+    return jax.vmap(jax.jacfwd(lambda x: _flow(problem, x, t0, dt, steps, method)))(x0)
 
 
 def flow_jacobian(
@@ -168,12 +158,11 @@ def flow_jacobian(
     Returns:
       ``(..., 2n, 2n)``, rows ``(q, q̇)`` at ``t``, columns ``(q₀, q̇₀)``.
     """
-    q0, qdot0, dtype = _check_common(q0, qdot0, dt, steps)
-    L, C, Q = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
+    problem = make_problem(L, constraints, forces, velocity_constraints)
+    q0, qdot0, dtype = _checked(problem, q0, qdot0, dt, steps, t0)
     batch, n = q0.shape[:-1], q0.shape[-1]
     x0 = jnp.concatenate([q0, qdot0], axis=-1).reshape(-1, 2 * n)
-    data, static = partition((L, C, Q, D))
+    data, static = partition(problem)
     J = _jacobian(
         data, x0, jnp.asarray(t0, dtype), jnp.asarray(dt, dtype), static=static, method=method, steps=int(steps)
     )

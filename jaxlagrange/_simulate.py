@@ -1,39 +1,39 @@
-"""``jl.simulate``: fixed-step integration in ``lax.scan``, batched over leading axes."""
+"""``jl.simulate``: fixed-step integration in ``lax.scan``, batched over leading axes.
+
+The loop is a scan over steps of the whole batch (each step vmapped over the batch), which lets a step make
+batch-level decisions (one predicate for the batch, not a per-element ``where``). Every step also reports whether
+it could be trusted; the first failed step of each trajectory is kept in the carry and comes back as
+``Trajectory.ok`` and ``Trajectory.failed_at``.
+"""
 
 from __future__ import annotations
 
 import functools
 import math
 from collections.abc import Callable
-from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._integrators import METHODS, RK4, AbstractIntegrator, Problem
+from ._checks import (
+    check_dt,
+    check_initial_state,
+    check_output_size,
+    check_save_every,
+    check_states,
+    check_steps,
+    check_structure,
+    check_time,
+)
+from ._integrators import get_integrator
+from ._motion import solve
+from ._problem import Problem, make_problem
+from ._progress import NoProgressMeter, as_progress_meter
 from ._pytree import combine, is_tracer, partition
-from ._system import resolve, resolve_velocity
+from ._trajectory import Trajectory
 
-
-class Trajectory(NamedTuple):
-    """A simulated (or measured) trajectory. ``S`` saved times, index 0 the initial state.
-
-    t: ``(S,)``; q, qdot: ``(..., S, n)``; multipliers: ``(..., S, m)`` when constrained, else ``None``.
-    """
-
-    t: Any
-    q: Any
-    qdot: Any
-    multipliers: Any = None
-
-
-def get_integrator(method) -> AbstractIntegrator:
-    if isinstance(method, AbstractIntegrator):
-        return method
-    if isinstance(method, str) and method in METHODS:
-        return METHODS[method]()
-    raise ValueError(f"unknown method {method!r}: use one of {sorted(METHODS)} or an integrator instance")
+__all__ = ["Trajectory", "simulate"]
 
 
 def _scan_steps(step, carry, n: int, chunk: int | None):
@@ -78,40 +78,58 @@ def _scan_saves(save, carry, n: int, block: int | None):
     return carry, ys
 
 
+def _routed(data, static, q, qdot, t) -> Problem:
+    """The problem, its route decided for one state shaped like a batch element of ``q``."""
+    return combine(data, static).routed(q[0], qdot[0], t)
+
+
+@functools.partial(jax.jit, static_argnames=("static", "integrator"))
+def _init(data, q0, qdot0, t0, *, static, integrator):
+    problem = _routed(data, static, q0, qdot0, t0)
+    return jax.vmap(lambda q, v: integrator.init(problem, q, v, t0))(q0, qdot0)
+
+
 @functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan"))
-def _run(data, q0, qdot0, t0, dt, *, static, integrator, steps, save_every, plan):
-    L, C, Q, D = combine(data, static)
-    problem = Problem(L, C, Q, D)
+def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
+    """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
+    1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves."""
+    problem = combine(data, static)
+    like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
+    problem = problem.routed(like[0], like[1], t0)
     n_saves = steps // save_every
     block, chunk = plan
 
-    def one(q, qdot):
-        state = integrator.init(problem, q, qdot, t0)
+    def observe(s):
+        return jax.vmap(lambda x: integrator.observe(problem, x))(s)
 
-        def step(carry):
-            k, s = carry
-            return k + 1, integrator.step(problem, s, t0 + k * dt, dt)
+    def step(carry):
+        k, s, failed = carry
+        t = t0 + k * dt
+        s, ok = jax.vmap(lambda x: integrator.step(problem, x, t, dt))(s)
+        q, v = observe(s)
+        good = ok & jnp.all(jnp.isfinite(q), axis=-1) & jnp.all(jnp.isfinite(v), axis=-1)
+        failed = jnp.where((failed < 0) & ~good, k + 1, failed)
+        return k + 1, s, failed
 
-        if block is not None or chunk is not None:
-            # reverse mode then recomputes each step next to its transpose instead of storing the step's
-            # intermediates across the segment: faster on CPU, and a segment costs its carries only
-            step = jax.checkpoint(step)
+    if block is not None or chunk is not None:
+        # reverse mode then recomputes each step next to its transpose instead of storing the step's
+        # intermediates across the segment: faster on CPU, and a segment costs its carries only
+        step = jax.checkpoint(step)
 
-        def save(carry, _):
-            carry = _scan_steps(step, carry, save_every, chunk)
-            return carry, integrator.observe(problem, carry[1])
+    def save(carry, _):
+        carry = _scan_steps(step, carry, save_every, chunk)
+        return carry, observe(carry[1])
 
-        _, (qs, vs) = _scan_saves(save, (jnp.zeros((), jnp.int32), state), n_saves, block)
-        qs = jnp.concatenate([q[None], qs])
-        vs = jnp.concatenate([qdot[None], vs])
-        return qs, vs
+    (k, state, failed), (qs, vs) = _scan_saves(save, (k0, state, failed), n_saves, block)
+    # saves come out as (S, B, n): batch first, as Trajectory has it
+    return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1)
 
-    qs, vs = jax.vmap(one)(q0, qdot0)
-    ts = t0 + dt * jnp.arange(n_saves + 1, dtype=q0.dtype) * save_every
-    lam = None
-    if problem.constrained:
-        lam = jax.vmap(jax.vmap(problem.multipliers, in_axes=(0, 0, 0)), in_axes=(0, 0, None))(qs, vs, ts)
-    return ts, qs, vs, lam
+
+@functools.partial(jax.jit, static_argnames=("static",))
+def _multipliers(data, qs, vs, ts, *, static):
+    problem = _routed(data, static, qs[:, 0], vs[:, 0], ts[0])
+    over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
+    return jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
 
 
 # Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
@@ -142,39 +160,17 @@ def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, in
             f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
         )
     if save_every > c:
-        return None, _near_divisor(save_every, c)
-    return _near_divisor(steps // save_every, max(1, c // save_every)), None
+        return None, near_divisor(save_every, c)
+    return near_divisor(steps // save_every, max(1, c // save_every)), None
 
 
-def _near_divisor(n: int, target: int) -> int:
+def near_divisor(n: int, target: int) -> int:
     """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
     no remainder loop, so the step is compiled once instead of twice."""
     divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
     if not divisors:
         return target
     return min(divisors, key=lambda d: abs(math.log(d / target)))
-
-
-def check_run_inputs(q0, qdot0, dt, steps):
-    """Check ``steps``, ``dt`` (when concrete) and the shapes of ``q0``/``q̇0``; return them as arrays of their
-    common floating dtype, with that dtype."""
-    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not is_tracer(dt):
-        dt_val = np.asarray(dt)
-        if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
-            raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-    q0 = jnp.asarray(q0)
-    qdot0 = jnp.asarray(qdot0)
-    dtype = jnp.result_type(q0, qdot0)
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.result_type(float)
-    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
-    if q0.ndim < 1:
-        raise ValueError("q0 must have shape (..., n), got a scalar; use shape (1,) for one coordinate")
-    if q0.shape != qdot0.shape:
-        raise ValueError(f"q0 and qdot0 must have the same shape, got {q0.shape} and {qdot0.shape}")
-    return q0, qdot0, dtype
 
 
 def simulate(
@@ -190,8 +186,11 @@ def simulate(
     forces: Callable | None = None,
     velocity_constraints: Callable | None = None,
     save_every: int = 1,
+    solver: str = "cholesky",
     checkpoint=None,
     check: bool = True,
+    progress=None,
+    max_output_bytes: int | None = None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -203,49 +202,97 @@ def simulate(
       constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``.
       velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
       save_every: keep every ``save_every``-th state (must divide ``steps``).
+      solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
+        (any invertible ``M``), ``"pinv"`` (least squares).
       checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
         (``jax.grad``, ``jax.vjp``) keeps one state per segment plus the saved outputs, recomputing one segment at
         a time on the way back: peak memory grows like ``√steps`` instead of ``steps``, for one extra forward pass.
         ``None`` (default): ``c = √steps`` when ``steps ≥ 256``, else no checkpointing. ``True``: ``c = √steps``.
-        An int: ``c`` itself. ``False``: keep every step (fastest reverse pass, memory ∝ steps; about 90 KB per
-        step for 64 double pendulums in float64). Results, forward-mode and forward-only runs are unaffected.
-        With ``save_every=1`` and many saves the stored outputs themselves (and their cotangents) set the floor.
-      check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running.
+        An int: ``c`` itself. ``False``: keep every step (fastest reverse pass, memory ∝ steps).
+      check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running. Values that
+        are traced (under ``jit``/``grad``/``vmap``, or closed over by ``L``) are skipped, never an error.
+      progress: ``None``/``False`` (default), ``True`` for a tqdm bar, or a meter (``jl.TqdmProgressMeter(...)``):
+        the run is then split into a few equal chunks and the meter told after each.
+      max_output_bytes: refuse up front (``ValueError``) a run whose saved states need more memory than this;
+        default half the physical memory.
 
     Returns:
-      ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None)``,
-      ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``.
+      ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
+      failed_at (...))``, ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``. A trajectory whose
+      state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
+      ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
-    L, C, Q = resolve(L, constraints, forces)
-    D = resolve_velocity(L, velocity_constraints)
+    problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
-    if D is not None and not isinstance(integrator, RK4):
+    if problem.velocity_constraints is not None and not integrator.velocity_constraints:
         raise ValueError(
-            "velocity (nonholonomic) constraints need method='rk4': the variational integrator handles holonomic "
+            f"velocity (nonholonomic) constraints need method='rk4': {type(integrator).__name__} handles holonomic "
             "constraints only"
         )
-    q0, qdot0, dtype = check_run_inputs(q0, qdot0, dt, steps)
-    if not isinstance(save_every, (int, np.integer)) or save_every < 1 or steps % save_every:
-        raise ValueError(f"save_every must be a positive integer that divides steps={steps}, got {save_every!r}")
-    steps, save_every = int(steps), int(save_every)
+    steps = check_steps(steps)
+    q0, qdot0, dtype = check_states(q0, qdot0)
+    check_dt(dt, dtype)
+    check_time(t0)
+    save_every = check_save_every(save_every, steps)
     plan = _auto_chunk(steps, save_every, checkpoint)
     batch, n = q0.shape[:-1], q0.shape[-1]
-    qf, vf = q0.reshape(-1, n), qdot0.reshape(-1, n)
+    B = math.prod(batch)
+    qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
-
-    data, static = partition((L, C, Q, D))
+    m = check_structure(problem, qf[0], vf[0], t0)
+    n_saves = steps // save_every
+    check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
-        from ._checks import check_initial_state
+        check_initial_state(problem, qf, vf, t0)
 
-        check_initial_state(L, C, Q, D, qf, vf, t0, data=data, static=static)
+    meter = as_progress_meter(progress)
+    traced = is_tracer(qf, vf, t0, dt)
+    chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
+    per = near_divisor(n_saves, max(1, n_saves // chunks))
+    sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
-    ts, qs, vs, lam = _run(
-        data, qf, vf, t0, dt, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan
+    data, static = partition(problem)
+    state = _init(data, qf, vf, t0, static=static, integrator=integrator)
+    failed = jnp.full((B,), -1, jnp.int32)
+    k = jnp.zeros((), jnp.int32)
+    qs, vs = [qf[:, None]], [vf[:, None]]
+    handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
+    try:
+        for size in sizes:
+            state, failed, q_c, v_c = _run(
+                data,
+                state,
+                failed,
+                k,
+                t0,
+                dt,
+                static=static,
+                integrator=integrator,
+                steps=size * save_every,
+                save_every=save_every,
+                plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
+            )
+            k = k + size * save_every
+            qs.append(q_c)
+            vs.append(v_c)
+            if handle is not None:
+                jax.block_until_ready(q_c)
+                handle.update(int(k))
+    finally:
+        if handle is not None:
+            handle.close()
+    qs = jnp.concatenate(qs, axis=1)
+    vs = jnp.concatenate(vs, axis=1)
+    ts = t0 + dt * jnp.arange(n_saves + 1, dtype=dtype) * save_every
+    lam = _multipliers(data, qs, vs, ts, static=static) if problem.constrained else None
+    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
+    S = n_saves + 1
+    return Trajectory(
+        ts,
+        qs.reshape(*batch, S, n),
+        vs.reshape(*batch, S, n),
+        None if lam is None else lam.reshape(*batch, S, lam.shape[-1]),
+        (failed < 0).reshape(batch),
+        failed_at.reshape(batch),
     )
-    S = ts.shape[0]
-    qs = qs.reshape(*batch, S, n)
-    vs = vs.reshape(*batch, S, n)
-    if lam is not None:
-        lam = lam.reshape(*batch, S, lam.shape[-1])
-    return Trajectory(ts, qs, vs, lam)

@@ -11,8 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._checks import check_dt, check_initial_state, check_save_every, check_states, check_steps, check_time
+from ._problem import make_problem
 from ._pytree import is_tracer
-from ._simulate import Trajectory, simulate
+from ._simulate import simulate
+from ._trajectory import Trajectory
 
 _AXIS = "sweep"
 
@@ -51,7 +54,7 @@ def _sweep_run(leaves, q0, qdot0, t0, dt, *, model, mesh, steps, shared, options
     def one(leaves, q, v):
         L = model(jax.tree_util.tree_unflatten(treedef, leaves))
         tr = simulate(L, q, v, dt=dt, steps=steps, t0=t0, check=False, **opts)
-        return tr.q, tr.qdot, tr.multipliers
+        return tr.q, tr.qdot, tr.multipliers, tr.ok, tr.failed_at
 
     def local(leaves, q, v):
         return jax.vmap(one, in_axes=(0, None if shared else 0, None if shared else 0))(leaves, q, v)
@@ -104,30 +107,23 @@ def sweep(
     collects the whole trajectory on every host, or each process reads its own part through
     ``traj.q.addressable_shards``.
     """
-    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    if not is_tracer(dt):
-        dt_val = np.asarray(dt)
-        if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
-            raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-    # inside the sharded call the inputs are tracers, where simulate's value checks cannot run anyway
-    simulate_options.pop("check", None)
+    steps = check_steps(steps)
+    check = simulate_options.pop("check", True)
     P = _leading(params)
-    q0, qdot0 = jnp.asarray(q0), jnp.asarray(qdot0)
-    dtype = jnp.result_type(q0, qdot0)
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.result_type(float)
-    q0, qdot0 = q0.astype(dtype), qdot0.astype(dtype)
-    if q0.shape != qdot0.shape:
-        raise ValueError(f"q0 and qdot0 must have the same shape, got {q0.shape} and {qdot0.shape}")
+    q0, qdot0, dtype = check_states(q0, qdot0)
+    check_dt(dt, dtype)
+    check_time(t0)
+    check_save_every(simulate_options.get("save_every", 1), steps)
     if q0.ndim == 1:
         shared = True
     elif q0.ndim == 2 and q0.shape[0] == P:
         shared = False
     else:
         raise ValueError(f"q0 and qdot0 must have shape (n,) or (P, n) with P = {P}, got {q0.shape}")
-    if not is_tracer(q0, qdot0) and not (np.all(np.isfinite(q0)) and np.all(np.isfinite(qdot0))):
-        raise ValueError("q0 and qdot0 must be finite")
+    if check:
+        # the checks of simulate, for every value: structure from the first, values (mass matrix, constraints)
+        # for each one that is concrete; inside the sharded call below everything is a tracer
+        _check_values(model, params, P, q0, qdot0, t0, dtype, shared, simulate_options)
 
     devices = jax.devices() if devices is None else list(devices)
     mesh = Mesh(np.asarray(devices), (_AXIS,))
@@ -144,22 +140,67 @@ def sweep(
         if not shared:
             q0, qdot0 = jax.device_put(q0, split), jax.device_put(qdot0, split)
     options = tuple(sorted(simulate_options.items()))
-    qs, vs, lam = _sweep_run(
-        leaves,
-        q0,
-        qdot0,
-        jnp.asarray(t0, dtype),
-        jnp.asarray(dt, dtype),
-        model=model,
-        mesh=mesh,
-        steps=int(steps),
-        shared=shared,
-        options=options,
-        treedef=treedef,
-    )
+    try:
+        qs, vs, lam, ok, failed_at = _sweep_run(
+            leaves,
+            q0,
+            qdot0,
+            jnp.asarray(t0, dtype),
+            jnp.asarray(dt, dtype),
+            model=model,
+            mesh=mesh,
+            steps=int(steps),
+            shared=shared,
+            options=options,
+            treedef=treedef,
+        )
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
+        # the model looks at a parameter's value (``if l <= 0: raise``), so it cannot run on traced values:
+        # one simulate per value instead (it compiles once when the model keeps its parameters as data)
+        return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, simulate_options)
     save_every = int(simulate_options.get("save_every", 1))
     ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * jnp.arange(steps // save_every + 1, dtype=dtype) * save_every
     if P_pad != P:
-        qs, vs = qs[:P], vs[:P]
+        qs, vs, ok, failed_at = qs[:P], vs[:P], ok[:P], failed_at[:P]
         lam = None if lam is None else lam[:P]
-    return Trajectory(ts, qs, vs, lam)
+    return Trajectory(ts, qs, vs, lam, ok, failed_at)
+
+
+def _value(params, i: int):
+    return jax.tree_util.tree_map(lambda x: x[i], params)
+
+
+def _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options) -> None:
+    """``simulate``'s checks for each parameter value whose model can be built from concrete values."""
+    names = ("constraints", "forces", "velocity_constraints", "solver")
+    parts = {k: options[k] for k in names if k in options}
+    n = q0.shape[-1]
+    t = jnp.asarray(t0, dtype)
+    for i in range(P):
+        problem = make_problem(model(_value(params, i)), **parts)
+        q, v = (q0, qdot0) if shared else (q0[i], qdot0[i])
+        try:
+            check_initial_state(problem, q.reshape(1, n), v.reshape(1, n), t)
+        except ValueError as e:
+            raise ValueError(f"sweep: parameter value {i}: {e}") from None
+        if i >= 7 and P > 16:
+            # the first values catch structural mistakes; beyond, one batched check would cost a compile per
+            # value (the model's leaves differ), so the rest are left to the run's failure flags (Trajectory.ok)
+            break
+
+
+def _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options) -> Trajectory:
+    runs = [
+        simulate(
+            model(_value(params, i)),
+            q0 if shared else q0[i],
+            qdot0 if shared else qdot0[i],
+            dt=dt,
+            steps=steps,
+            t0=t0,
+            **options,
+        )
+        for i in range(P)
+    ]
+    stack = lambda xs: None if xs[0] is None else jnp.stack(xs)  # noqa: E731
+    return Trajectory(runs[0].t, *(stack([getattr(r, f) for r in runs]) for f in Trajectory._fields[1:]))

@@ -62,18 +62,3 @@ class System:
 
     def replace(self, **changes) -> System:
         return dataclasses.replace(self, **changes)
-
-
-def resolve(L, constraints=None, forces=None):
-    """(lagrangian, constraints, forces) with a System's own ones as defaults."""
-    if isinstance(L, System):
-        constraints = L.constraints if constraints is None else constraints
-        forces = L.forces if forces is None else forces
-    return L, constraints, forces
-
-
-def resolve_velocity(L, velocity_constraints=None):
-    """The velocity constraints to use: the argument, else a System's own."""
-    if velocity_constraints is None and isinstance(L, System):
-        return L.velocity_constraints
-    return velocity_constraints

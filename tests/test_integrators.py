@@ -1,6 +1,9 @@
 """Integrator accuracy and geometry: fitted convergence orders against a SciPy reference, long-run energy,
 symplecticity of the variational map."""
 
+import functools
+
+import helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,17 +15,8 @@ import jaxlagrange as jl
 G = 9.81
 
 
-def double_pendulum(q, v, t, m1=1.0, m2=1.5, l1=1.0, l2=0.8):
-    # the seed's double pendulum (with l1² in the first term)
-    t1, t2 = q
-    w1, w2 = v
-    return (
-        0.5 * (m1 + m2) * l1**2 * w1**2
-        + 0.5 * m2 * l2**2 * w2**2
-        + m2 * l1 * l2 * jnp.cos(t1 - t2) * w1 * w2
-        + (m1 + m2) * G * l1 * jnp.cos(t1)
-        + m2 * G * l2 * jnp.cos(t2)
-    )
+# the seed's double pendulum with unequal masses and rods
+double_pendulum = functools.partial(helpers.double_pendulum, m2=1.5, l2=0.8, g=G)
 
 
 def driven_pendulum(q, v, t, m2=1.0, l=1.0, A=0.3, w=2.5):
@@ -88,15 +82,15 @@ def test_variational_energy_bounded_over_1e5_steps():
 def test_variational_map_is_symplectic():
     # The one-step map (q, p) → (q', p') preserves the canonical 2-form: Dφᵀ Ω Dφ = Ω.
     integ = jl.Variational(newton_iters=8)
-    from jaxlagrange._integrators import Problem
+    from jaxlagrange._problem import make_problem
 
-    prob = Problem(double_pendulum)
+    prob = make_problem(double_pendulum)
     M = jl.mass_matrix(double_pendulum)
 
     def phi(y):
         q, p = y[:2], y[2:]
         v = jnp.linalg.solve(M(q, jnp.zeros(2), 0.0), p)  # L is quadratic in v with M(q) only
-        q1, _, p1 = integ.step(prob, (q, v, p), 0.0, 0.05)
+        (q1, _, p1), _ = integ.step(prob, (q, v, p), 0.0, 0.05)
         return jnp.concatenate([q1, p1])
 
     y0 = jnp.array([0.9, -0.3, 0.4, 0.2])

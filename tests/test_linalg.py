@@ -8,9 +8,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import double_pendulum, double_pendulum_eom
 
 from jaxlagrange import _linalg as la
-from jaxlagrange._dynamics import el_accelerations, el_terms, use_entries
+from jaxlagrange._dynamics import el_accelerations, el_terms
+from jaxlagrange._problem import make_problem
 
 
 def _spd(rng, batch, n):
@@ -63,29 +65,12 @@ def test_lu_solve_near_definite(n):
     np.testing.assert_allclose(x, ref, rtol=0, atol=1e-11 * np.max(np.abs(ref)))
 
 
-def _double_pendulum(q, qdot, t):
-    # unit masses and rods, g = 9.81
-    th1, th2 = q[0], q[1]
-    w1, w2 = qdot[0], qdot[1]
-    return w1**2 + 0.5 * w2**2 + jnp.cos(th1 - th2) * w1 * w2 + 19.62 * jnp.cos(th1) + 9.81 * jnp.cos(th2)
-
-
-def _double_pendulum_eom(q, qdot):
-    th1, th2 = q[0], q[1]
-    w1, w2 = qdot[0], qdot[1]
-    c, s = jnp.cos(th1 - th2), jnp.sin(th1 - th2)
-    den = 2 - c * c
-    a1 = (-s * (w2**2 + w1**2 * c) - 9.81 * (2 * jnp.sin(th1) - c * jnp.sin(th2))) / den
-    a2 = (s * (2 * w1**2 + w2**2 * c) + 19.62 * (jnp.sin(th1) * c - jnp.sin(th2))) / den
-    return jnp.stack([a1, a2])
-
-
 def test_entries_path_matches_closed_form_double_pendulum():
     # q̈ of the double pendulum from the scalar-entry path equals the hand-derived closed form
     rng = np.random.default_rng(3)
     q, v = jnp.asarray(rng.uniform(-2, 2, (16, 2))), jnp.asarray(rng.uniform(-2, 2, (16, 2)))
-    a = jax.jit(jax.vmap(lambda q, v: el_accelerations(_double_pendulum, None, q, v, 0.0)))(q, v)
-    np.testing.assert_allclose(np.asarray(a), np.asarray(jax.vmap(_double_pendulum_eom)(q, v)), atol=1e-12)
+    a = jax.jit(jax.vmap(lambda q, v: el_accelerations(make_problem(double_pendulum), q, v, 0.0)))(q, v)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(jax.vmap(double_pendulum_eom)(q, v)), atol=1e-12)
 
 
 def _charged_chain(q, qdot, t):
@@ -104,11 +89,13 @@ def _force(q, qdot, t):
 @pytest.mark.parametrize("n", [2, 3])
 def test_entries_path_matches_array_path(n):
     # two derivative routes for M and f (forward mode on scalar entries vs linearize of ∂L/∂q̇ on arrays) agree
-    assert use_entries(_charged_chain, jnp.zeros(n), jnp.zeros(n), 0.0) == (n == 2)
+    assert make_problem(_charged_chain).routed(jnp.zeros(n), jnp.zeros(n), 0.0).route == (
+        "entries" if n == 2 else "arrays"
+    )
     rng = np.random.default_rng(n)
     q, v = jnp.asarray(rng.uniform(-1, 1, (4, n))), jnp.asarray(rng.uniform(-1, 1, (4, n)))
     t = 0.7
-    M, f = jax.jit(jax.vmap(lambda a, b: el_terms(_charged_chain, _force, a, b, t)))(q, v)
+    M, f = jax.jit(jax.vmap(lambda a, b: el_terms(make_problem(_charged_chain, forces=_force), a, b, t)))(q, v)
 
     def array_route(q, v):
         p = jax.grad(_charged_chain, argnums=1)
@@ -119,7 +106,7 @@ def test_entries_path_matches_array_path(n):
     Mr, fr = jax.jit(jax.vmap(array_route))(q, v)
     np.testing.assert_allclose(np.asarray(M), np.asarray(Mr), atol=1e-12)
     np.testing.assert_allclose(np.asarray(f), np.asarray(fr), atol=1e-12)
-    a = jax.jit(jax.vmap(lambda a, b: el_accelerations(_charged_chain, _force, a, b, t)))(q, v)
+    a = jax.jit(jax.vmap(lambda a, b: el_accelerations(make_problem(_charged_chain, forces=_force), a, b, t)))(q, v)
     np.testing.assert_allclose(
         np.asarray(a), np.linalg.solve(np.asarray(Mr), np.asarray(fr)[..., None])[..., 0], atol=1e-11
     )

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import double_pendulum
 from jax.tree_util import Partial
 
 import jaxlagrange as jl
@@ -24,19 +25,6 @@ def harmonic(w, q, v, t):
 def pendulum(q, v, t):
     # plane pendulum by angle, g/l = 1: integrable, the period depends on the amplitude
     return 0.5 * v[0] ** 2 + jnp.cos(q[0])
-
-
-def double_pendulum(q, v, t):
-    # double pendulum by angles, m = l = 1, g = 9.81
-    m1 = m2 = l1 = l2 = 1.0
-    g = 9.81
-    return (
-        0.5 * (m1 + m2) * l1**2 * v[0] ** 2
-        + 0.5 * m2 * l2**2 * v[1] ** 2
-        + m2 * l1 * l2 * jnp.cos(q[0] - q[1]) * v[0] * v[1]
-        + (m1 + m2) * g * l1 * jnp.cos(q[0])
-        + m2 * g * l2 * jnp.cos(q[1])
-    )
 
 
 @pytest.mark.parametrize("method, rtol", [("rk4", 1e-8), ("variational", 1e-4)])

@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.tree_util import Partial
+from jaxlagrange.systems import central, em
 
 import jaxlagrange as jl
 from jaxlagrange import systems
-from jaxlagrange.systems import central, em
 
 RNG = np.random.default_rng(7)
 TWO_PI = 2.0 * np.pi

@@ -8,9 +8,11 @@ import jax
 import jax.numpy as jnp
 
 from .._constraints import constraint_terms
-from .._dynamics import _t, momenta
-from .._linalg import cho_solve, cholesky, lu_solve
-from .base import AbstractIntegrator
+from .._dynamics import mass
+from .._linalg import lu_solve, solve
+from .._motion import solve as solve_motion
+from .._problem import as_time
+from .base import AbstractIntegrator, on_surface
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +35,10 @@ class Variational(AbstractIntegrator):
     itself enters ``L_d``. Generalized forces ``Q`` enter by the discrete Lagrange–d'Alembert principle,
     ``F_d^± = (h/2) Q(q_{k+½}, (q_{k+1} − q_k)/h, t_k + h/2)`` added to ``D₁L_d`` and ``D₂L_d``; the map is then
     no longer symplectic, as the physics demands. Velocity (nonholonomic) constraints are not supported here.
+
+    A step is flagged (``ok = False``) when the last Newton correction is still above ``√ε`` relative to the
+    step's displacement scale ``|q| + h|q̇|`` (the iteration did not converge: ``dt`` too large for the system's
+    time scales, or a mass matrix turning singular), or when the new state is off ``C = 0``.
     """
 
     newton_iters: int = 4
@@ -40,7 +46,7 @@ class Variational(AbstractIntegrator):
     order = 2
 
     def init(self, problem, q, qdot, t):
-        return (q, qdot, momenta(problem.lagrangian)(q, qdot, t))
+        return (q, qdot, _momenta(problem, q, qdot, t))
 
     def observe(self, problem, state):
         return state[0], state[1]
@@ -48,7 +54,7 @@ class Variational(AbstractIntegrator):
     def step(self, problem, state, t, dt):
         L, C = problem.lagrangian, problem.constraints
         q, v, p = state
-        t = _t(t, q)
+        t = as_time(t, q)
         h = jnp.asarray(dt, q.dtype)
         tm, t1 = t + 0.5 * h, t + h
         grad = jax.grad(L, argnums=(0, 1))
@@ -69,11 +75,8 @@ class Variational(AbstractIntegrator):
                 r = r + B @ lam
             return r
 
-        if C is None:
-            a = problem.accelerations(q, v, t)
-            lam = None
-        else:
-            a, lam = problem.solve(q, v, t)
+        a, lam = solve_motion(problem, q, v, t)
+        if C is not None:
             B = 0.5 * h * jax.jacfwd(C, argnums=0)(q, t).T  # (n, m)
         q1 = q + h * v + 0.5 * h * h * a
 
@@ -82,29 +85,38 @@ class Variational(AbstractIntegrator):
         Ainv = jax.vmap(lu_solve, in_axes=(None, 1), out_axes=1)(A, jnp.eye(n, dtype=q.dtype))
         if C is not None:
             AiB = Ainv @ B
+        dq = jnp.zeros_like(q1)
         for _ in range(self.newton_iters):
             r = residual(q1, lam)
             if C is None:
-                q1 = q1 - Ainv @ r
+                dq = Ainv @ r
+                q1 = q1 - dq
             else:
                 Jq = jax.jacfwd(C, argnums=0)(q1, t1)
                 S = Jq @ AiB
                 Air = Ainv @ r
                 dlam = lu_solve(S, C(q1, t1) - Jq @ Air)
-                q1 = q1 - Air - AiB @ dlam
+                dq = Air + AiB @ dlam
+                q1 = q1 - dq
                 lam = lam + dlam
+        scale = jnp.max(jnp.abs(q1)) + h * jnp.max(jnp.abs(v)) + jnp.finfo(q.dtype).tiny
+        converged = jnp.max(jnp.abs(dq)) <= jnp.sqrt(jnp.finfo(q.dtype).eps) * scale
 
         p1 = d_terms(q1)[1]
         # Legendre map q̇ ↔ p at the new point; start from the midpoint-velocity extrapolation.
-        pfun = momenta(L)
         v1 = 2.0 * (q1 - q) / h - v
         for _ in range(self.legendre_iters):
-            Lc = cholesky(problem.mass(q1, v1, t1))
-            v1 = v1 + cho_solve(Lc, p1 - pfun(q1, v1, t1))
+            M1 = mass(problem, q1, v1, t1)
+            v1 = v1 + solve(M1, p1 - _momenta(problem, q1, v1, t1), problem.solver)
         if C is not None:
             _, J1, cd, _ = constraint_terms(C, q1, v1, t1)
-            MJt = cho_solve(Lc, J1.T)
+            MJt = solve(M1, J1.T, problem.solver)
             S = J1 @ MJt
-            v1 = v1 - MJt @ cho_solve(cholesky(0.5 * (S + S.T)), cd)
-            p1 = pfun(q1, v1, t1)
-        return (q1, v1, p1)
+            v1 = v1 - MJt @ solve(0.5 * (S + S.T), cd, problem.solver)
+            p1 = _momenta(problem, q1, v1, t1)
+        return (q1, v1, p1), converged & on_surface(problem, q1, t1)
+
+
+def _momenta(problem, q, qdot, t):
+    """``p = ∂L/∂q̇``."""
+    return jax.grad(problem.lagrangian, argnums=1)(q, qdot, as_time(t, q))

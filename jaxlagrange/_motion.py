@@ -1,0 +1,110 @@
+"""The equations of motion of a problem: ``q̈`` and, when constrained, the multipliers ``λ``.
+
+``solve`` is the one place where the constrained and unconstrained cases part: the integrators, the public
+``accelerations``/``multipliers``/``constraint_forces`` and the analysis tools all call it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from ._constraints import constrained_accelerations, stacked_terms
+from ._dynamics import el_accelerations
+from ._problem import Problem, make_problem
+from ._pytree import is_tracer
+
+
+def solve(problem: Problem, q, qdot, t):
+    """``(q̈, λ)``: the accelerations and the multipliers (``None`` without constraints)."""
+    if not problem.constrained:
+        return el_accelerations(problem, q, qdot, t), None
+    return constrained_accelerations(problem, q, qdot, t)
+
+
+def _refuse_nan(name: str, problem: Problem, out, q, qdot, t):
+    """On concrete inputs, a non-finite result from finite inputs means the solve failed: say so instead of
+    returning NaN. (Under a transformation the values are unknown and this is skipped.)"""
+    if is_tracer(out, q, qdot, t):
+        return out
+    ins = [np.asarray(x) for x in (q, qdot, t)]
+    if all(np.all(np.isfinite(x)) for x in ins) and not np.all(np.isfinite(np.asarray(out))):
+        hint = {
+            "cholesky": "the default solver='cholesky' needs a symmetric positive definite mass matrix ∂²L/∂q̇²; "
+            "use solver='lu' for any invertible one, or solver='pinv' for a least-squares solution",
+            "lu": "the mass matrix ∂²L/∂q̇² (or the constraint Schur complement) is singular there; "
+            "use solver='pinv' for a least-squares solution",
+            "pinv": "L or its derivatives are not finite there",
+        }[problem.solver]
+        raise ValueError(f"{name}: the result is not finite at this state: {hint}")
+    return out
+
+
+def accelerations(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+    solver: str = "cholesky",
+) -> Callable:
+    """``q̈(q, q̇, t)`` from the Euler–Lagrange equations, shape ``(n,)``.
+
+    Unconstrained: ``q̈ = M⁻¹ (∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q)``. With ``constraints`` (or
+    ``velocity_constraints``) the multiplier equations are solved too (see ``jl.multipliers``). ``solver``:
+    ``"cholesky"`` (default, symmetric positive definite ``M``), ``"lu"`` (any invertible ``M``), ``"pinv"``
+    (least squares ``M⁺``, as in Lagrangian Neural Networks). On concrete inputs a failed solve raises
+    ``ValueError`` instead of returning NaN.
+    """
+    problem = make_problem(L, constraints, forces, velocity_constraints, solver)
+
+    def a(q, qdot, t):
+        return _refuse_nan("accelerations", problem, solve(problem, q, qdot, t)[0], q, qdot, t)
+
+    return a
+
+
+def multipliers(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+    solver: str = "cholesky",
+) -> Callable:
+    """``λ(q, q̇, t)``, shape ``(m,)``: the Lagrange multipliers of ``L̃ = L + λ^α C_α``.
+
+    For the plane pendulum in Cartesian coordinates, ``λ = −(m / 2l²)(ẋ² + ẏ² − g y)``. With velocity
+    constraints, their multipliers follow the holonomic ones (shape ``(m + k,)``).
+    """
+    problem = make_problem(L, constraints, forces, velocity_constraints, solver)
+    if not problem.constrained:
+        raise ValueError("multipliers needs constraints: pass constraints=C or a System that has them")
+
+    def lam(q, qdot, t):
+        return _refuse_nan("multipliers", problem, solve(problem, q, qdot, t)[1], q, qdot, t)
+
+    return lam
+
+
+def constraint_forces(
+    L: Callable,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    *,
+    velocity_constraints: Callable | None = None,
+    solver: str = "cholesky",
+) -> Callable:
+    """``F(q, q̇, t) = λ^α ∂C_α/∂q``, shape ``(n,)``: the generalized force that holds the motion on ``C = 0``
+    (plus ``λ^β ∂D_β/∂q̇`` for velocity constraints ``D``)."""
+    problem = make_problem(L, constraints, forces, velocity_constraints, solver)
+    if not problem.constrained:
+        raise ValueError("constraint_forces needs constraints: pass constraints=C or a System that has them")
+
+    def F(q, qdot, t):
+        A = stacked_terms(problem, q, qdot, t)[0]
+        out = A.T @ solve(problem, q, qdot, t)[1]
+        return _refuse_nan("constraint_forces", problem, out, q, qdot, t)
+
+    return F
