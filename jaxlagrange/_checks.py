@@ -19,9 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._constraints import constraint_terms, stacked_terms
+from ._constraints import constraint_terms, constraint_tolerance, stacked_terms
 from ._dynamics import mass
-from ._integrators.base import constraint_tolerance
 from ._problem import Problem
 from ._pytree import combine, is_tracer, partition
 
@@ -42,7 +41,8 @@ def check_dt(dt, dtype=None) -> None:
     if not np.isfinite(dt_val) or not dt_val > 0:
         raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
     if dtype is not None:
-        cast = np.asarray(dt_val, dtype=dtype)
+        with np.errstate(over="ignore", under="ignore"):
+            cast = np.asarray(dt_val, dtype=dtype)
         if not np.isfinite(cast) or not cast > 0:
             raise ValueError(f"dt = {dt!r} rounds to {cast!r} in {np.dtype(dtype).name}: choose a dt that it can hold")
 
@@ -193,8 +193,13 @@ def _where(bad) -> str:
 
 def check_initial_state(problem: Problem, q, qdot, t) -> None:
     """Raise ``ValueError`` naming the problem for a bad initial state ``q, qdot`` of shape ``(B, n)``."""
-    n = q.shape[-1]
     check_structure(problem, q[0], qdot[0], t)
+    check_state(problem, q, qdot, t)
+
+
+def check_state(problem: Problem, q, qdot, t, *, surface: bool = True) -> None:
+    """The value checks at states ``(B, n)``: the mass matrix is one the problem's solver can take, the constraints
+    are independent, and (with ``surface``) the states lie on the constraint surface. Skipped where traced."""
     if is_tracer(q, qdot, t):
         return
     data, static = partition(problem)
@@ -202,10 +207,10 @@ def check_initial_state(problem: Problem, q, qdot, t) -> None:
     if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
         return
     res = jax.tree_util.tree_map(np.asarray, res)
-    check_quantities(problem, res, np.asarray(q), np.asarray(qdot), n)
+    check_quantities(problem, res, np.asarray(q), np.asarray(qdot), q.shape[-1], surface=surface)
 
 
-def check_quantities(problem: Problem, res: dict, qn, vn, n: int) -> None:
+def check_quantities(problem: Problem, res: dict, qn, vn, n: int, *, surface: bool = True) -> None:
     """The value checks on ``initial_quantities`` (NumPy arrays, leading axis the batch)."""
     if not res["finite_M"].all():
         raise ValueError(f"the mass matrix ∂²L/∂q̇² is not finite at the initial state{_where(~res['finite_M'])}")
@@ -239,6 +244,8 @@ def check_quantities(problem: Problem, res: dict, qn, vn, n: int) -> None:
             "the constraints are not independent at the initial state: the Jacobian ∂C/∂q has rank < "
             f"{sv.shape[-1]} (singular values {np.array2string(sv[deficient][0], precision=3)}){_where(deficient)}"
         )
+    if not surface:
+        return
     ctol = constraint_tolerance(qn.dtype)
     off = np.max(np.abs(res["c"]), axis=-1) if "c" in res else np.zeros(qn.shape[0])
     bad = off > ctol * np.maximum(1.0, np.max(np.abs(qn), axis=-1))

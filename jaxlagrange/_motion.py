@@ -8,8 +8,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import jax.numpy as jnp
 import numpy as np
 
+from ._checks import check_state
 from ._constraints import constrained_accelerations, stacked_terms
 from ._dynamics import el_accelerations
 from ._problem import Problem, make_problem
@@ -24,20 +26,20 @@ def solve(problem: Problem, q, qdot, t):
 
 
 def _refuse_nan(name: str, problem: Problem, out, q, qdot, t):
-    """On concrete inputs, a non-finite result from finite inputs means the solve failed: say so instead of
-    returning NaN. (Under a transformation the values are unknown and this is skipped.)"""
+    """On concrete inputs, refuse what ``simulate`` refuses, with the same message (a mass matrix the solver cannot
+    take, dependent constraints), and never return NaN from finite inputs. Under a transformation the values are
+    unknown and this is skipped."""
     if is_tracer(out, q, qdot, t):
         return out
-    ins = [np.asarray(x) for x in (q, qdot, t)]
-    if all(np.all(np.isfinite(x)) for x in ins) and not np.all(np.isfinite(np.asarray(out))):
-        hint = {
-            "cholesky": "the default solver='cholesky' needs a symmetric positive definite mass matrix ∂²L/∂q̇²; "
-            "use solver='lu' for any invertible one, or solver='pinv' for a least-squares solution",
-            "lu": "the mass matrix ∂²L/∂q̇² (or the constraint Schur complement) is singular there; "
-            "use solver='pinv' for a least-squares solution",
-            "pinv": "L or its derivatives are not finite there",
-        }[problem.solver]
-        raise ValueError(f"{name}: the result is not finite at this state: {hint}")
+    q, qdot = jnp.asarray(q), jnp.asarray(qdot, dtype=jnp.result_type(q))
+    if q.ndim != 1 or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)) and np.isfinite(t)):
+        return out
+    try:
+        check_state(problem, q[None], qdot[None], jnp.asarray(t, q.dtype), surface=False)
+    except ValueError as e:
+        raise ValueError(f"{name}: {e}".replace("at the initial state", "at this state")) from None
+    if not np.all(np.isfinite(np.asarray(out))):
+        raise ValueError(f"{name}: the result is not finite at this state (L or its derivatives are not finite)")
     return out
 
 

@@ -8,8 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._constraints import project_state
-from ._integrators.base import constraint_tolerance
+from ._constraints import constraint_tolerance, project_state
 from ._problem import make_problem
 from ._pytree import is_tracer
 

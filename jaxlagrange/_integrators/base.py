@@ -17,8 +17,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, ClassVar
 
-import jax.numpy as jnp
-
 from .._problem import Problem
 
 
@@ -38,18 +36,3 @@ class AbstractIntegrator:
 
     def observe(self, problem: Problem, state: Any):
         raise NotImplementedError
-
-
-def constraint_tolerance(dtype) -> float:
-    """How far off ``C = 0`` a state may be, relative to ``max(1, |q|)``: ``10⁴ ε`` of the dtype (2e-12 in float64,
-    1e-3 in float32). Used for initial states and for the residual left after each projection."""
-    return float(1e4 * jnp.finfo(dtype).eps)
-
-
-def on_surface(problem: Problem, q, t):
-    """Whether ``C(q, t) = 0`` holds to ``constraint_tolerance`` (``True`` without holonomic constraints)."""
-    if problem.constraints is None:
-        return jnp.ones((), bool)
-    c = jnp.asarray(problem.constraints(q, t), q.dtype)
-    scale = jnp.maximum(1.0, jnp.max(jnp.abs(q)))
-    return jnp.max(jnp.abs(c)) <= constraint_tolerance(q.dtype) * scale

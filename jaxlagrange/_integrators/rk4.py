@@ -6,9 +6,9 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from .._constraints import project_state
+from .._constraints import on_surface, project_state
 from .._motion import solve
-from .base import AbstractIntegrator, on_surface
+from .base import AbstractIntegrator
 
 
 @dataclasses.dataclass(frozen=True)

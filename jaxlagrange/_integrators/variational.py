@@ -7,12 +7,12 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .._constraints import constraint_terms
+from .._constraints import constraint_terms, on_surface
 from .._dynamics import mass
 from .._linalg import lu_solve, solve
 from .._motion import solve as solve_motion
 from .._problem import as_time
-from .base import AbstractIntegrator, on_surface
+from .base import AbstractIntegrator
 
 
 @dataclasses.dataclass(frozen=True)
