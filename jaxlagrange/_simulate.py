@@ -15,6 +15,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import (
     check_dt,
@@ -89,10 +90,30 @@ def _init(data, q0, qdot0, t0, *, static, integrator):
     return jax.vmap(lambda q, v: integrator.init(problem, q, v, t0))(q0, qdot0)
 
 
-@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan"))
-def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
+@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh"))
+def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan, mesh):
     """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
-    1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves."""
+    1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves.
+
+    With a ``mesh``, the batch axis is split over its devices (``shard_map``): each device integrates its own
+    trajectories with the same per-element program, so the results are those of one device.
+    """
+    local = functools.partial(
+        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan
+    )
+    if mesh is None:
+        return local(data, state, failed, k0, t0, dt)
+    split, same = PartitionSpec(_BATCH), PartitionSpec()
+    return jax.shard_map(
+        local,
+        mesh=mesh,
+        in_specs=(same, split, split, same, same, same),
+        out_specs=(split, split, split, split),
+        check_vma=False,
+    )(data, state, failed, k0, t0, dt)
+
+
+def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
     problem = combine(data, static)
     like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
     problem = problem.routed(like[0], like[1], t0)
@@ -130,6 +151,28 @@ def _multipliers(data, qs, vs, ts, *, static):
     problem = _routed(data, static, qs[:, 0], vs[:, 0], ts[0])
     over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
     return jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+
+
+_BATCH = "batch"
+# Fewer trajectories than this per device are run on one device: the split would only add a copy.
+_MIN_PER_DEVICE = 16
+
+
+def _batch_mesh(B: int, devices, traced: bool) -> Mesh | None:
+    """The 1-D mesh the batch is split over: every local device (or ``devices``) when the batch is large enough
+    and the run is not itself traced (inside an outer ``jit`` the caller decides the placement)."""
+    if traced or devices is False:
+        return None
+    devs = jax.local_devices() if devices is None or devices is True else list(devices)
+    if len(devs) < 2 or (devices is None and B < _MIN_PER_DEVICE * len(devs)):
+        return None
+    return Mesh(np.asarray(devs), (_BATCH,))
+
+
+def _pad(x, B_pad: int):
+    # copies of the last trajectory: valid states, whose discarded results stay finite
+    B = x.shape[0]
+    return x if B_pad == B else jnp.concatenate([x, jnp.repeat(x[-1:], B_pad - B, axis=0)])
 
 
 # Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
@@ -191,6 +234,7 @@ def simulate(
     check: bool = True,
     progress=None,
     max_output_bytes: int | None = None,
+    devices=None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -215,6 +259,10 @@ def simulate(
         the run is then split into a few equal chunks and the meter told after each.
       max_output_bytes: refuse up front (``ValueError``) a run whose saved states need more memory than this;
         default half the physical memory.
+      devices: where the batch runs. ``None`` (default): split over every local device when there are several and
+        at least 16 trajectories per device (on a CPU, ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
+        before any computation gives one device per core); ``False``: one device; a list of devices: those.
+        The per-trajectory results do not depend on the split.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -252,9 +300,15 @@ def simulate(
     per = near_divisor(n_saves, max(1, n_saves // chunks))
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
+    mesh = _batch_mesh(B, devices, traced)
+    B_run = B if mesh is None else -(-B // mesh.size) * mesh.size
+    if mesh is not None:
+        split = NamedSharding(mesh, PartitionSpec(_BATCH))
+        qf, vf = (jax.device_put(_pad(x, B_run), split) for x in (qf, vf))
+
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
-    failed = jnp.full((B,), -1, jnp.int32)
+    failed = jnp.full((B_run,), -1, jnp.int32)
     k = jnp.zeros((), jnp.int32)
     qs, vs = [qf[:, None]], [vf[:, None]]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
@@ -272,6 +326,7 @@ def simulate(
                 steps=size * save_every,
                 save_every=save_every,
                 plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
+                mesh=mesh,
             )
             k = k + size * save_every
             qs.append(q_c)
@@ -282,8 +337,9 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    qs = jnp.concatenate(qs, axis=1)
-    vs = jnp.concatenate(vs, axis=1)
+    qs = jnp.concatenate(qs, axis=1)[:B]
+    vs = jnp.concatenate(vs, axis=1)[:B]
+    failed = failed[:B]
     ts = t0 + dt * jnp.arange(n_saves + 1, dtype=dtype) * save_every
     lam = _multipliers(data, qs, vs, ts, static=static) if problem.constrained else None
     failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
