@@ -1,6 +1,6 @@
 """``python -m jaxlagrange``: the same command line as the ``jaxlagrange`` script."""
 
-from ._cli import main
+from .cli import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

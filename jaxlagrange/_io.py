@@ -11,9 +11,12 @@ Any tool that reads ``.npz`` can open it: ``np.load(path)["q"]``, ``json.loads(s
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
-import tempfile
+import secrets
+import zipfile
+import zlib
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
@@ -69,51 +72,135 @@ def save_trajectory(path: str | os.PathLike, traj: Trajectory, **metadata: Any) 
     atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+# Named temporary files of writes in progress (the mkstemp route only), so that a signal handler about to end the
+# process can remove them: see discard_partial_writes.
+_PENDING: set[str] = set()
+
+
+def discard_partial_writes() -> None:
+    """Remove the named temporary files of the writes in progress. For a signal handler that ends the process with
+    ``os._exit`` (no ``finally`` runs): the anonymous ``O_TMPFILE`` route leaves nothing to remove."""
+    for tmp in list(_PENDING):
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+
+
+def check_writable(path: str | os.PathLike) -> None:
+    """``ValueError`` unless a file can be written at ``path``: its folder exists and is writable, and ``path``
+    itself is not a folder. Callers run it before any long work, so a typo costs nothing."""
+    path = os.fspath(path)
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise ValueError(f"cannot write {path!r}: it is a folder")
+    if not os.path.exists(directory):
+        raise ValueError(f"cannot write {path!r}: the folder {os.path.dirname(path) or directory!r} does not exist")
+    if not os.path.isdir(directory):
+        raise ValueError(f"cannot write {path!r}: {os.path.dirname(path)!r} is not a folder")
+    if not os.access(directory, os.W_OK | os.X_OK):
+        raise ValueError(f"cannot write {path!r}: no permission to create files in {directory!r}")
+
+
+def _write_unnamed(directory: str, tmp: str, write: Callable[[BinaryIO], None]) -> bool:
+    """Write through an ``O_TMPFILE`` file of ``directory`` (no name while written), then link it as ``tmp``.
+    False, having written nothing visible, where the system offers no such file (not Linux, NFS, no /proc)."""
+    if not (hasattr(os, "O_TMPFILE") and os.path.isdir("/proc/self/fd")):
+        return False
+    try:
+        fd = os.open(directory, os.O_TMPFILE | os.O_WRONLY, 0o666)  # the umask applies, as for any new file
+    except OSError:
+        return False
+    with os.fdopen(fd, "wb") as f:
+        write(f)
+        f.flush()
+        _PENDING.add(tmp)
+        try:
+            os.link(f"/proc/self/fd/{fd}", tmp, follow_symlinks=True)
+        except OSError:  # linking refused (a hardened /proc)
+            _PENDING.discard(tmp)
+            return False
+    return True
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> None:
     """Call ``write(f)`` on a temporary file in the directory of ``path``, then rename it over ``path``.
 
-    Readers see the old file or the new one, never a partial one; on failure the temporary file is removed. The new
-    file gets the usual permissions (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``.
+    Readers see the old file or the new one, never a partial one. On Linux the temporary file has no name while it
+    is written (``O_TMPFILE``), so a process killed mid-write, even by SIGKILL, leaves nothing behind; the name
+    ``.tmp-*`` exists only between ``link`` and ``rename``. Elsewhere it is a hidden ``.tmp-*`` file from the start.
+    Either is removed on any exception, and by ``discard_partial_writes``. The new file gets the usual permissions
+    (``0o666`` less the umask), not ``mkstemp``'s private ``0o600``.
     """
     path = os.fspath(path)
     directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=os.path.splitext(path)[1], dir=directory)
+    suffix = os.path.splitext(path)[1]
+    tmp = os.path.join(directory, f".tmp-{secrets.token_hex(8)}{suffix}")
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.chmod(tmp, 0o666 & ~_umask())
+        if not _write_unnamed(directory, tmp, write):
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            _PENDING.add(tmp)
+            with os.fdopen(fd, "wb") as f:
+                write(f)
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        with contextlib.suppress(OSError):
             os.remove(tmp)
         raise
+    finally:
+        _PENDING.discard(tmp)
+
+
+def read_arrays(path: str | os.PathLike, what: str = "trajectory file") -> dict[str, np.ndarray]:
+    """Every array of the ``.npz`` archive ``path``, read without pickle.
+
+    Raises one ``ValueError`` naming the file (and ``what`` it was meant to be) when it is missing, not an ``.npz``
+    archive, or truncated or corrupted: a zip, zlib or format error may surface only when a member is read, so all
+    members are read here.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise ValueError(f"cannot read {what} {path!r}: no such file")
+    try:
+        with open(path, "rb") as f:
+            magic = f.read(6)
+    except OSError as e:
+        raise ValueError(f"cannot read {what} {path!r}: {e.strerror}") from None
+    if magic == b"\x93NUMPY":
+        raise ValueError(f"{path!r} holds a single array (.npy), not an .npz archive")
+    if not magic.startswith(b"PK"):
+        raise ValueError(f"cannot read {what} {path!r}: not an .npz archive")  # np.load would blame pickled data
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            return {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"cannot read {what} {path!r}: truncated or corrupted ({reason})") from None
 
 
 def load_trajectory(path: str | os.PathLike) -> tuple[Trajectory, dict[str, Any]]:
     """Read a file written by ``save_trajectory``: ``(Trajectory, metadata)``.
 
     The trajectory's fields are NumPy arrays with the dtypes that were saved; ``multipliers`` is ``None`` when the
-    file has none. Nothing is unpickled (``allow_pickle=False``).
+    file has none. Nothing is unpickled (``allow_pickle=False``). A missing, truncated or corrupted file, or one
+    whose metadata is not a JSON object, raises a ``ValueError`` naming the file.
     """
     path = os.fspath(path)
+    return trajectory_from_arrays(read_arrays(path), path)
+
+
+def trajectory_from_arrays(arrays: dict[str, np.ndarray], path: str) -> tuple[Trajectory, dict[str, Any]]:
+    """``(Trajectory, metadata)`` from the arrays of a ``save_trajectory`` file (``read_arrays``)."""
+    missing = [name for name in ("t", "q", "qdot", "metadata") if name not in arrays]
+    if missing:
+        raise ValueError(f"{path!r} is not a jaxlagrange trajectory file (missing {', '.join(missing)})")
     try:
-        archive = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as e:
-        raise ValueError(f"cannot read trajectory file {path!r}: {e}") from None
-    with archive:
-        missing = [name for name in ("t", "q", "qdot", "metadata") if name not in archive.files]
-        if missing:
-            raise ValueError(f"{path!r} is not a jaxlagrange trajectory file (missing {', '.join(missing)})")
-        fields = {name: archive[name] for name in _FIELDS if name in archive.files}
-        header = json.loads(str(archive["metadata"]))
-        metadata = dict(header.get("metadata", {}))
-        for name in archive.files:
-            if name.startswith(_META_ARRAY):
-                metadata[name[len(_META_ARRAY) :]] = archive[name]
+        header = json.loads(str(arrays["metadata"]))
+    except ValueError:
+        raise ValueError(f"{path!r}: its metadata is not valid JSON") from None
+    if not isinstance(header, dict) or not isinstance(header.get("metadata", {}), dict):
+        raise ValueError(f"{path!r}: its metadata must be a JSON object {{'format': ..., 'metadata': {{...}}}}")
+    metadata = dict(header.get("metadata", {}))
+    for name, value in arrays.items():
+        if name.startswith(_META_ARRAY):
+            metadata[name[len(_META_ARRAY) :]] = value
+    fields = {name: arrays[name] for name in _FIELDS if name in arrays}
     return Trajectory(fields["t"], fields["q"], fields["qdot"], fields.get("multipliers")), metadata

@@ -1,4 +1,5 @@
-"""Pictures of trajectories: a summary figure (``plot_trajectory``) and a GIF animation (``animate``).
+"""Pictures of trajectories: a summary figure (``plot_trajectory``), a GIF animation (``animate``) and the figure
+of a fit (``plot_fit``).
 
 Both draw through the system's ``positions(q, t) -> (k, d)`` map (``d`` = 2 or 3) and its ``links``. They build
 ``matplotlib.figure.Figure`` objects directly and render them with the Agg canvas, so they work headless and never
@@ -111,6 +112,28 @@ def _label_axes(ax, d: int) -> None:
         ax.set_zlabel("z")
 
 
+def figure_format(path) -> str:
+    """The picture format of ``path`` from its extension (``png``, ``pdf``, ``svg``, ... any format matplotlib
+    writes); ``ValueError`` for a missing or unknown extension, so a bad name is refused before anything is drawn."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    known = FigureCanvasBase.get_supported_filetypes()
+    ext = os.path.splitext(os.fspath(path))[1].lstrip(".").lower()
+    if ext not in known:
+        what = f"unknown picture format '.{ext}'" if ext else "no extension to tell the picture format"
+        raise ValueError(f"{os.fspath(path)!r} has {what}: use one of {', '.join('.' + e for e in sorted(known))}")
+    return ext
+
+
+def animation_format(path) -> str:
+    """``"gif"``, the one format ``animate`` writes (with Pillow, no ffmpeg); ``ValueError`` for any other name, so
+    that a file called ``.mp4`` never holds a GIF."""
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    if ext != ".gif":
+        raise ValueError(f"{os.fspath(path)!r}: animations are written as GIF only; name the file FILE.gif")
+    return "gif"
+
+
 def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str | None = None, dpi: int = 110):
     """A summary figure of ``traj``; saved to ``path`` (PNG, or any format matplotlib knows) when given.
 
@@ -124,6 +147,7 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    fmt = None if path is None else figure_format(path)
     flat = _flat_batch(traj, max_curves)
     t, q = flat.t, flat.q
     B, S, n = q.shape
@@ -201,13 +225,62 @@ def plot_trajectory(system, traj, path=None, *, max_curves: int = 8, title: str 
     name = getattr(system, "name", "") or "trajectory"
     fig.suptitle(title if title is not None else f"{name}: t = {t[0]:g} → {t[-1]:g}, {S} saved states")
     if path is not None:
-        atomic_write(path, lambda f: fig.savefig(f, format=_format(path), dpi=dpi))
+        atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi))
     return fig
 
 
-def _format(path) -> str:
-    ext = os.path.splitext(os.fspath(path))[1].lstrip(".").lower()
-    return ext or "png"
+def plot_fit(system, observed, q_fit, result, path=None, *, title: str | None = None, dpi: int = 110):
+    """A figure of a fit: the loss history (log scale) beside the observed coordinates of trajectory 0 and the
+    refitted model's ``q_fit``; saved to ``path`` when given.
+
+    Args:
+      system: the fitted model (a ``jl.System`` names the coordinates; any Lagrangian gets ``q1, q2, ...``).
+      observed: the ``jl.Trajectory`` that was fitted, ``t (S,)``, ``q (..., S, n)``.
+      q_fit: ``(S, n)``, the refitted model's coordinates at ``observed.t`` (one run from the first state).
+      result: the ``jl.FitResult``.
+
+    Returns the ``matplotlib.figure.Figure`` (drawn on the Agg canvas, so pyplot's state is never touched).
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fmt = None if path is None else figure_format(path)
+    t = np.asarray(observed.t, dtype=float)
+    q = np.asarray(observed.q)
+    S, n = q.shape[-2:]
+    q_obs = q.reshape(-1, S, n)[0]
+    q_fit = np.asarray(q_fit)
+    names = _coord_names(system, n)
+    rows = min(n, 4)
+    fig = Figure(figsize=(12.0, 2.2 + 1.8 * rows), dpi=dpi, layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(rows, 2, width_ratios=(1.0, 1.3))
+    ax = fig.add_subplot(grid[:, 0])
+    losses = np.append(np.asarray(result.losses, dtype=float), result.loss)
+    ax.semilogy(np.arange(losses.size), losses, color="C3")
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("loss")
+    ax.set_title(f"loss: {losses[0]:.3g} → {result.loss:.3g}")
+    ax.grid(True, which="both", alpha=0.3)
+    axes = []
+    for i in range(rows):
+        a = fig.add_subplot(grid[i, 1], sharex=axes[0] if axes else None)
+        a.plot(t, q_obs[:, i], color="0.2", lw=3.0, alpha=0.35, label="observed")
+        a.plot(t, q_fit[:, i], color="C0", lw=1.2, ls="--", label="refitted")
+        a.set_ylabel(names[i])
+        axes.append(a)
+    for a in axes[:-1]:
+        a.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("t")
+    axes[0].legend(fontsize="small", loc="upper right")
+    shown = f" (first {rows} of {n} coordinates)" if n > rows else ""
+    batch = " of trajectory 0" if q.reshape(-1, S, n).shape[0] > 1 else ""
+    axes[0].set_title(f"observed vs one run of the refitted model{batch}{shown}")
+    if title is not None:
+        fig.suptitle(title)
+    if path is not None:
+        atomic_write(path, lambda f: fig.savefig(f, format=fmt, dpi=dpi))
+    return fig
 
 
 def animate(
@@ -222,7 +295,8 @@ def animate(
     size: float = 4.5,
     dpi: int = 80,
 ) -> int:
-    """Write an animated GIF of ``traj`` to ``path`` through ``system.positions`` and ``system.links``.
+    """Write an animated GIF of ``traj`` to ``path`` (named ``*.gif``: GIF is the one format written) through
+    ``system.positions`` and ``system.links``.
 
     Each frame draws the rods (``links``; ``-1`` is the fixed origin) and the points, with a trail over the last
     ``trail`` fraction of the run and the whole path faint behind, so pendulums show their rods and masses, orbits
@@ -235,6 +309,7 @@ def animate(
     from matplotlib.figure import Figure
     from PIL import Image
 
+    animation_format(path)
     if not isinstance(system, System) or system.positions is None:
         raise ValueError("animate needs a jl.System with a positions(q, t) map to draw")
     if frames < 1:

@@ -1,6 +1,5 @@
 """The ``jaxlagrange`` command line: list, run, sweep, bad arguments, files, a user system file, subprocesses."""
 
-import importlib.util
 import inspect
 import os
 import re
@@ -8,30 +7,21 @@ import subprocess
 import sys
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from PIL import Image
 
 import jaxlagrange as jl
-from jaxlagrange._cli import integrate, main
+from jaxlagrange.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 USER = REPO / "tests" / "data" / "user_systems.py"
 
 
 def _catalog():
-    systems = pytest.importorskip("systems")
-    if not hasattr(systems, "catalog"):
-        pytest.skip("the systems catalog is not available")
+    from jaxlagrange import systems
+
     return systems.catalog()
-
-
-def _user_module():
-    spec = importlib.util.spec_from_file_location("user_systems_for_tests", USER)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def cli(capsys, *argv):
@@ -171,7 +161,8 @@ def test_every_catalog_system_runs(capsys):
         (["run", "{USER}:double_pendulum", "--steps", "10", "--save-every", "3"], "--save-every 3 must divide"),
         (["run", "{USER}:double_pendulum", "--q0", "1", "2", "3"], "--q0 needs 2 numbers"),
         (["run", "{USER}:double_pendulum", "--method", "euler"], "invalid choice: 'euler'"),
-        (["run", "{USER}:double_pendulum", "--batch", "0"], "--batch must be >= 1"),
+        (["run", "{USER}:double_pendulum", "--batch", "0"], "argument --batch: must be an integer >= 1"),
+        (["run", "{USER}:double_pendulum", "--t0", "nan"], "argument --t0: must be finite"),
         (["run", "{USER}:double_pendulum", "--param", "m1=-1"], "masses and lengths must be positive"),
         (["run", "{USER}:not_a_system"], "returned int, not a jl.System"),
         (["run", "{USER}:missing"], "has no factory function 'missing'"),
@@ -262,19 +253,16 @@ def test_sweep_matches_harmonic_closed_form(capsys, tmp_path):
         assert re.search(rf"^\s+{k:g}\s+{np.cos(np.sqrt(k)):.6g}\b", out, re.MULTILINE), out
 
 
-def test_chunked_run_equals_one_simulate_and_shows_progress(capsys):
-    # Integrating in chunks from the last state (t0 advanced) reproduces one simulate call: the driven oscillator's
-    # explicit t checks that each chunk starts at the right time.
-    system = _user_module().driven_oscillator()
-    q0, v0 = jnp.asarray([[1.0], [0.5]]), jnp.asarray([[0.0], [0.2]])
-    traj, timing = integrate(system, q0, v0, dt=1e-3, steps=2000, t0=0.3, method="rk4", save_every=10, progress=True)
-    ref = jl.simulate(system, q0, v0, dt=1e-3, steps=2000, t0=0.3, save_every=10)
-    assert timing.compiled_once
-    np.testing.assert_allclose(traj.t, ref.t, rtol=1e-13)
-    np.testing.assert_allclose(traj.q, ref.q, rtol=1e-11, atol=1e-13)
-    np.testing.assert_allclose(traj.qdot, ref.qdot, rtol=1e-11, atol=1e-13)
-    err = capsys.readouterr().err
-    assert "100% 2000/2000 steps" in err
+def test_progress_bar_and_speed_come_from_the_library_meter(capsys):
+    # --progress draws the library's tqdm meter on stderr up to steps/steps; the summary reads the compilation time
+    # (the first chunk) and the speed after it from the meter's marks, so the first chunk fits inside the total.
+    rc, out, err = cli(capsys, "run", f"{USER}:driven_oscillator", "--steps", 4000, "--progress")
+    assert rc == 0, err
+    assert "4000/4000" in err and "100%" in err
+    speed = _number(r"speed: ([0-9.e+]+) steps/s after compilation", out)
+    first = _number(r"first chunk with compilation ([0-9.]+) s", out)
+    total = _number(r"total ([0-9.]+) s\)", out)
+    assert 0 < first <= total and speed > 0
 
 
 def test_plot_and_animation_from_the_command_line(capsys, tmp_path):
@@ -355,3 +343,260 @@ def test_console_script_bad_argument_has_no_traceback(tmp_path):
     assert r.stderr.startswith("jaxlagrange: error: unknown system") and "Traceback" not in r.stderr
     r = subprocess.run([str(script), "--version"], check=False, capture_output=True, text=True, env=_env(), timeout=240)
     assert r.returncode == 0 and r.stdout.strip() == f"jaxlagrange {jl.__version__}"
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Boundaries (issue 10): outputs checked before any work, pipes, signals, one-line errors, failed trajectories
+
+
+def _no_work(monkeypatch):
+    # Any integration or fit would fail the test: the refusal must come first.
+    import functools
+
+    for name in ("simulate", "sweep", "fit"):
+
+        @functools.wraps(getattr(jl, name))  # keeps the signature, which the parser reads for its defaults
+        def refuse(*args, **kwargs):
+            raise AssertionError("the command started working before refusing its arguments")
+
+        monkeypatch.setattr(jl, name, refuse)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run", "{USER}:double_pendulum", "--out", "{T}/nodir/x.npz"], "the folder"),
+        (["run", "{USER}:double_pendulum", "--out", "{T}/file.txt/x.npz"], "is not a folder"),
+        (["run", "{USER}:double_pendulum", "--out", "{T}/dir.npz"], "it is a folder"),
+        (["run", "{USER}:double_pendulum", "--out", "{T}/x.txt"], "name the file FILE.npz"),
+        (["run", "{USER}:double_pendulum", "--plot", "{T}/p.xyz"], "unknown picture format '.xyz'"),
+        (["run", "{USER}:double_pendulum", "--plot", "{T}/p"], "no extension"),
+        (["run", "{USER}:double_pendulum", "--plot", "{T}/nodir/p.png"], "does not exist"),
+        (["run", "{USER}:double_pendulum", "--animate", "{T}/a.mp4"], "GIF only"),
+        (["run", "{USER}:double_pendulum", "--animate", "{T}/nodir/a.gif"], "does not exist"),
+        (["sweep", "{USER}:driven_oscillator", "--param", "k=1,4", "--out", "{T}/nodir/s.npz"], "does not exist"),
+        (["fit", "plane_pendulum", "--fit", "l", "--data", "{T}/d.npz", "--out", "{T}/nodir/f.json"], "not exist"),
+        (["fit", "plane_pendulum", "--fit", "l", "--data", "{T}/d.npz", "--out", "{T}/f.npz"], "FILE.json"),
+        (["fit", "plane_pendulum", "--fit", "l", "--data", "{T}/d.npz", "--plot", "{T}/f.xyz"], "'.xyz'"),
+    ],
+)
+def test_every_output_is_checked_before_any_work(capsys, monkeypatch, tmp_path, argv, message):
+    (tmp_path / "file.txt").write_text("")
+    (tmp_path / "dir.npz").mkdir()
+    jl.save_trajectory(tmp_path / "d.npz", jl.Trajectory(np.arange(3.0), np.zeros((3, 1)), np.zeros((3, 1))))
+    before = sorted(os.listdir(tmp_path))
+    _no_work(monkeypatch)
+    argv = [a.replace("{USER}", str(USER)).replace("{T}", str(tmp_path)) for a in argv]
+    rc, _out, err = cli(capsys, *argv)
+    assert rc == 2
+    assert err.startswith("jaxlagrange: error: argument --") and err.count("\n") == 1, err
+    assert message in err
+    assert sorted(os.listdir(tmp_path)) == before
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_an_unwritable_folder_is_refused_before_any_work(capsys, monkeypatch, tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    _no_work(monkeypatch)
+    rc, _out, err = cli(capsys, "run", f"{USER}:double_pendulum", "--out", locked / "x.npz")
+    assert rc == 2 and "no permission" in err
+
+
+def test_files_are_written_when_stdout_has_no_reader(tmp_path):
+    # `run ... --out f.npz | head -1` with the reader gone before the first line: every print meets a broken pipe,
+    # and the trajectory file is still written, whole, with the run's own exit status and no traceback.
+    out_file = tmp_path / "f.npz"
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "jaxlagrange", "run", f"{USER}:driven_oscillator", "--steps", "100",
+             "--out", str(out_file)],
+            stdout=write, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path, timeout=240, check=False,
+        )  # fmt: skip
+    finally:
+        os.close(write)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr, r.stderr
+    traj, meta = jl.load_trajectory(out_file)
+    # x(t) from the file: the driven oscillator's exact solution would be the oracle, the 101 states the shape
+    assert traj.q.shape == (101, 1) and meta["steps"] == 100
+
+
+_SLOW_WRITE = """
+import os, sys, time
+import numpy as np
+import jaxlagrange._io as io
+from jaxlagrange.cli import main
+
+if sys.argv[2] == "named":
+    io._write_unnamed = lambda directory, tmp, write: False  # the route of systems without O_TMPFILE
+
+def slow_savez(f, **arrays):
+    f.write(b"PK" + b"x" * 100_000)  # a partial archive
+    f.flush()
+    open(sys.argv[1], "w").close()  # tell the test that the write has begun
+    time.sleep(120)
+
+io.np.savez = slow_savez
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def _wait_for(path, proc, timeout=200.0):
+    import time
+
+    start = time.monotonic()
+    while not os.path.exists(path):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - start < timeout, "the command never got to writing"
+        time.sleep(0.05)
+
+
+@pytest.mark.parametrize("route", ["unnamed", "named"])
+def test_sigterm_while_writing_leaves_no_temporary_file(tmp_path, route):
+    # SIGTERM in the middle of writing --out: one line, exit 143 (128 + 15), and the folder holds nothing at all:
+    # neither the output nor a hidden .tmp-* file, whichever way the temporary file was made.
+    import signal
+
+    outdir = tmp_path / "out"
+    outdir.mkdir()
+    ready = tmp_path / "ready"
+    argv = ["run", f"{USER}:driven_oscillator", "--steps", "10", "--out", str(outdir / "f.npz")]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _SLOW_WRITE, str(ready), route, *argv],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path,
+    )  # fmt: skip
+    _wait_for(ready, proc)
+    if route == "named":
+        assert [f for f in os.listdir(outdir) if f.startswith(".tmp-")]  # the temporary file does exist meanwhile
+    proc.send_signal(signal.SIGTERM)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "jaxlagrange: terminated" and "Traceback" not in err
+    assert os.listdir(outdir) == []
+
+
+def _handlers_set(pid: int) -> bool:
+    # main() has started once SIGTERM is caught (Python leaves SIGTERM at its default until then)
+    with open(f"/proc/{pid}/status") as f:
+        caught = next(line for line in f if line.startswith("SigCgt:")).split()[1]
+    return bool(int(caught, 16) & (1 << (15 - 1)))
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see when the handlers are set")
+@pytest.mark.parametrize("delay", [0.0, 4.0])
+def test_ctrl_c_at_any_moment_is_interrupted_130(tmp_path, delay):
+    # Ctrl-C as soon as the command starts (loading, tracing, compiling) and in the middle of a long run: one line
+    # "interrupted", exit status 130, promptly, and never swallowed (the run would take minutes).
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxlagrange", "run", "double_pendulum", "--steps", "400000000", "--save-every",
+         "400000"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path,
+    )  # fmt: skip
+    start = time.monotonic()
+    while not _handlers_set(proc.pid):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - start < 200
+        time.sleep(0.01)
+    time.sleep(delay)
+    sent = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "jaxlagrange: interrupted" and "Traceback" not in err
+    assert time.monotonic() - sent < 10
+
+
+def test_a_write_error_is_one_line_and_leaves_nothing(capsys, monkeypatch, tmp_path):
+    # The disk fills while --out is written: one line naming the file, exit 1, and no partial or hidden file.
+    import errno
+
+    import jaxlagrange._io as jlio
+
+    def full(f, **arrays):
+        f.write(b"partial")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(jlio.np, "savez", full)
+    rc, _out, err = cli(capsys, "run", f"{USER}:driven_oscillator", "--steps", 10, "--out", tmp_path / "f.npz")
+    assert rc == 1
+    assert err == f"jaxlagrange: error: cannot write '{tmp_path / 'f.npz'}': No space left on device\n"
+    assert os.listdir(tmp_path) == []
+
+
+_BAD_USER_FILES = {
+    "raises": ("def f():\n    raise RuntimeError('boom')\n", "cannot build raises:f(): RuntimeError: boom"),
+    "exits": ("import sys\ndef f():\n    sys.exit(3)\n", "it called sys.exit(3)"),
+    "exits_on_import": ("import sys\nsys.exit('bye')\ndef f(): pass\n", "cannot load system file"),
+    "params_list": (
+        "import jax.numpy as jnp, jaxlagrange as jl\n"
+        "def f():\n    return jl.System(lambda q, v, t: v[0] ** 2, q0=jnp.zeros(1), params=[1, 2])\n",
+        "params is a list, not a dict",
+    ),
+    "bad_lagrangian": (
+        "import jax.numpy as jnp, jaxlagrange as jl\n"
+        "def L(q, v, t):\n    raise RuntimeError('no physics here')\n"
+        "def f():\n    return jl.System(L, q0=jnp.zeros(1))\n",
+        "bad_lagrangian.py:3: RuntimeError: no physics here",
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(_BAD_USER_FILES))
+def test_errors_in_user_files_are_one_line_and_status_2(capsys, tmp_path, name):
+    code, message = _BAD_USER_FILES[name]
+    path = tmp_path / f"{name}.py"
+    path.write_text(code)
+    rc, _out, err = cli(capsys, "run", f"{path}:f", "--steps", 5)
+    assert rc == 2
+    assert err.startswith("jaxlagrange: error: ") and err.count("\n") == 1, err
+    assert message in err and "Traceback" not in err
+
+
+def test_list_never_imports_a_systems_py_in_the_working_folder(tmp_path):
+    # A folder that holds its own systems.py (which would leave a marker, then fail): list shows the catalog.
+    marker = tmp_path / "imported"
+    (tmp_path / "systems.py").write_text(f"open({str(marker)!r}, 'w').close()\nraise RuntimeError('wrong systems')\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "jaxlagrange", "list"],
+        capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=240, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert not marker.exists()
+    assert {line.split()[0] for line in r.stdout.splitlines()} == set(_catalog())
+
+
+STIFF = REPO / "tests" / "data" / "stiff_spring.py"
+
+
+def test_diverged_trajectories_are_reported_and_the_status_is_3(capsys, tmp_path):
+    # Stiff spring k = 1e6, dt = 0.1, rk4, batch of 4 around the equilibrium: element 0 is the equilibrium itself
+    # and stays there; the 3 others grow by the RK4 amplification |R(iω dt)|, R(z) = Σ_{j≤4} z^j/j!, per step, so
+    # they overflow after about log(1.8e308 / (ω |x0|))/log|R| steps. The summary names exactly those 3, the file
+    # keeps all 4, and the exit status is 3.
+    out_file = tmp_path / "stiff.npz"
+    rc, out, err = cli(
+        capsys, "run", f"{STIFF}:spring", "--batch", 4, "--spread", 0.01, "--dt", 0.1, "--steps", 100,
+        "--save-every", 1, "--out", out_file,
+    )  # fmt: skip
+    assert rc == 3, err
+    assert "FAILED: 3 of 4 trajectories stopped being finite or valid: batch elements 1, 2, 3\n" in out
+    assert "3 of 4 trajectories failed" in err
+    traj, _ = jl.load_trajectory(out_file)
+    assert traj.q.shape == (4, 101, 1)
+    np.testing.assert_array_equal(traj.q[0], 0.0)
+    z = 1j * 1000.0 * 0.1
+    R = abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24)
+    # in (x, ẋ/ω) the RK4 map is a rotation times |R|; ẋ, ω times larger than x, overflows first
+    amplitude = np.hypot(traj.q[1:, 0, 0], traj.qdot[1:, 0, 0] / 1000.0)
+    predicted = np.log(np.finfo(np.float64).max / (1000.0 * amplitude)) / np.log(R)
+    first = int(np.floor(predicted.min()))
+    t_first = _number(r"first failure at t = ([0-9.e+-]+)", out)
+    assert abs(t_first / 0.1 - first) <= 2, (t_first, first)
+    # what was computed before the failure is kept: finite states up to there
+    assert np.all(np.isfinite(traj.q[1:, : first - 2]))

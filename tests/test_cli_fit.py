@@ -10,7 +10,7 @@ from PIL import Image
 from scipy.special import ellipj, ellipk
 
 import jaxlagrange as jl
-from jaxlagrange._cli import main
+from jaxlagrange.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 USER = REPO / "tests" / "data" / "user_systems.py"
@@ -120,6 +120,16 @@ def bad_files(tmp_path_factory):
     jl.save_trajectory(d / "sweep.npz", jl.Trajectory(t, np.zeros((2, 5, 1)), np.zeros((2, 5, 1))), swept="l")
     jl.save_trajectory(d / "dp.npz", two, system="user_double_pendulum", dt=0.1)
     (d / "broken.py").write_text("def f(:\n")
+    # damaged copies of a real run file: cut in half, and with bytes overwritten in the middle of the arrays
+    whole = jl.Trajectory(t, np.sin(t)[:, None], np.cos(t)[:, None])
+    jl.save_trajectory(d / "whole.npz", whole, system="plane_pendulum", dt=0.1)
+    raw = (d / "whole.npz").read_bytes()
+    (d / "truncated.npz").write_bytes(raw[: len(raw) // 2])
+    (d / "corrupted.npz").write_bytes(raw[:200] + b"\xff" * 200 + raw[400:])
+    # metadata that is not a JSON object, and a 'params' entry that is not a dict
+    arrays = dict(np.load(d / "whole.npz"))
+    np.savez(d / "meta_list.npz", **{**arrays, "metadata": np.asarray("[1, 2]")})
+    np.savez(d / "params_list.npz", **{**arrays, "metadata": np.asarray('{"format": 1, "metadata": {"params": [1]}}')})
     return d
 
 
@@ -130,6 +140,10 @@ def bad_files(tmp_path_factory):
         (["plane_pendulum", "--fit", "l", "--data", "{D}/noq.npz"], "has no array q (it holds t)"),
         (["plane_pendulum", "--fit", "l", "--data", "{D}/junk.npz"], "not an .npz archive"),
         (["plane_pendulum", "--fit", "l", "--data", "{D}/one.npy"], "holds a single array"),
+        (["plane_pendulum", "--fit", "l", "--data", "{D}/truncated.npz"], "truncated or corrupted"),
+        (["plane_pendulum", "--fit", "l", "--data", "{D}/corrupted.npz"], "truncated or corrupted"),
+        (["plane_pendulum", "--fit", "l", "--data", "{D}/meta_list.npz"], "metadata must be a JSON object"),
+        (["plane_pendulum", "--fit", "l", "--data", "{D}/params_list.npz"], "'params' is a list"),
         (
             ["plane_pendulum", "--fit", "l", "--data", "{D}/two.npz"],
             "has 2 coordinates per state, plane_pendulum has 1",
@@ -141,8 +155,11 @@ def bad_files(tmp_path_factory):
         (["plane_pendulum", "--fit", "l", "--param", "gg=1", "--data", "{DATA}"], "unknown parameter 'gg'"),
         (["plane_pendulum", "--fit", "l", "--param", "l=-1", "--data", "{DATA}"], "parameter l must be positive"),
         (["chain", "--fit", "N", "--data", "{DATA}"], "cannot fit N: it is an integer parameter"),
-        (["plane_pendulum", "--fit", "l", "--dt", "0.003", "--data", "{DATA}"], "not on a grid of dt = 0.003"),
-        (["plane_pendulum", "--fit", "l", "--out", "p.npz", "--data", "{DATA}"], "--out writes the fitted parameters"),
+        (
+            ["plane_pendulum", "--fit", "l", "--dt", "0.003", "--data", "{DATA}"],
+            "on the integration grid t[0] + k·dt (dt = 0.003)",
+        ),
+        (["plane_pendulum", "--fit", "l", "--out", "p.npz", "--data", "{DATA}"], "the fitted parameters as JSON"),
         (["plane_pendulum", "--fit", "l", "--learning-rate", "0.1", "--data", "{DATA}"], "add --optimizer adam"),
         (["plane_pendulum", "--fit", "l", "--steps", "0", "--data", "{DATA}"], "argument --steps: must be an integer"),
         (["{USER}:double_pendulum", "--fit", "l2", "--data", "{D}/dp.npz"], "its factory looks at their values"),

@@ -1,0 +1,159 @@
+"""Options shared by the commands: argparse types that check values (output paths included) at parse time, the
+options of the commands that integrate, and the initial state and save stride they imply.
+
+Every output path is checked by its argparse type, so a missing folder or an unknown format is refused before any
+work starts: ``--out`` (``.npz``), ``--plot`` (any format matplotlib writes), ``--animate`` (GIF only) and
+``fit --out`` (``.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+
+import numpy as np
+
+DEFAULT_DT = 1e-3
+DEFAULT_STEPS = 10_000
+MAX_SAVED = 1000  # default save_every keeps at most this many states (plus the initial one)
+
+
+class CLIError(Exception):
+    """An error the user can fix: printed as one line, exit status ``status`` (2: bad input; 1: an output that
+    could not be written)."""
+
+    def __init__(self, message: str, status: int = 2):
+        super().__init__(message)
+        self.status = status
+
+
+class Parser(argparse.ArgumentParser):
+    # argparse prints usage and calls sys.exit(2); raise instead, so that main(argv) returns the status and prints
+    # a single line.
+    def error(self, message):
+        raise CLIError(f"{message} (see '{self.prog} --help')")
+
+
+def positive_float(text: str) -> float:
+    value = finite_float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive and finite, got {text}")
+    return value
+
+
+def finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return value
+
+
+def nonneg_float(text: str) -> float:
+    value = finite_float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 and finite, got {text}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
+def output(kind: str):
+    """An argparse type for an output file of ``kind`` (``"npz"``, ``"json"``, ``"figure"``, ``"gif"``): the
+    folder must exist and be writable, and the extension must name a format that is written."""
+
+    def check(path: str) -> str:
+        from .._io import check_writable
+        from .._plot import animation_format, figure_format
+
+        try:
+            if kind == "figure":
+                figure_format(path)
+            elif kind == "gif":
+                animation_format(path)
+            elif os.path.splitext(path)[1].lower() != "." + kind:
+                what = {"npz": "the trajectory as .npz", "json": "the fitted parameters as JSON"}[kind]
+                raise ValueError(f"{path!r}: this option writes {what}; name the file FILE.{kind}")
+            check_writable(path)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+        return path
+
+    check.__name__ = f"{kind} file"  # argparse names the type in some messages
+    return check
+
+
+def system_options() -> argparse.ArgumentParser:
+    """The options of the commands that integrate a system (run, sweep)."""
+    from .._integrators import METHODS
+
+    p = Parser(add_help=False)
+    p.add_argument("system", metavar="SYSTEM", help="a catalog name ('jaxlagrange list') or path/to/file.py:factory")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a parameter of the system (repeatable)")
+    p.add_argument("--q0", nargs="+", metavar="X", help="initial coordinates (n numbers, spaces or commas)")
+    p.add_argument("--qdot0", nargs="+", metavar="V", help="initial velocities (n numbers)")
+    p.add_argument("--dt", type=positive_float, default=DEFAULT_DT, help=f"time step (default {DEFAULT_DT:g})")
+    p.add_argument("--steps", type=positive_int, default=DEFAULT_STEPS, help=f"steps (default {DEFAULT_STEPS})")
+    p.add_argument("--t0", type=finite_float, default=0.0, help="initial time (default 0)")
+    p.add_argument("--method", choices=sorted(METHODS), default="rk4", help="integrator (default rk4)")
+    p.add_argument(
+        "--save-every",
+        type=positive_int,
+        default=None,
+        metavar="K",
+        help=f"keep every K-th state; must divide --steps (default: at most {MAX_SAVED} saved states)",
+    )
+    p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
+    return p
+
+
+def numbers(values: list[str] | None, option: str, n: int):
+    """``(n,)`` floats from ``--q0 1 2`` or ``--q0 1,2``; ``None`` when the option was not given."""
+    if values is None:
+        return None
+    parts = [v for text in values for v in text.replace(",", " ").split()]
+    try:
+        out = np.array([float(v) for v in parts])
+    except ValueError:
+        raise CLIError(f"{option} needs {n} numbers, got {' '.join(values)!r}") from None
+    if out.shape != (n,):
+        raise CLIError(f"{option} needs {n} numbers (one per coordinate), got {out.size}")
+    if not np.all(np.isfinite(out)):
+        raise CLIError(f"{option} must be finite, got {' '.join(values)}")
+    return out
+
+
+def initial_state(system, args):
+    """``(q0, q̇0)`` from the system's defaults and ``--q0/--qdot0``, ``(n,)`` each."""
+    if system.q0 is None and args.q0 is None:
+        raise CLIError(f"{system.name or args.system} has no default q0: pass --q0")
+    n = int(np.shape(system.q0)[-1]) if system.q0 is not None else len(" ".join(args.q0).replace(",", " ").split())
+    q0 = numbers(args.q0, "--q0", n)
+    qdot0 = numbers(args.qdot0, "--qdot0", n)
+    q0 = np.asarray(system.q0, dtype=float) if q0 is None else q0
+    if qdot0 is None:
+        qdot0 = np.zeros(n) if system.qdot0 is None else np.asarray(system.qdot0, dtype=float)
+    return q0, qdot0
+
+
+def save_every(args) -> int:
+    """``--save-every``, or the smallest divisor of ``--steps`` that keeps at most ``MAX_SAVED`` states."""
+    if args.save_every is not None:
+        if args.steps % args.save_every:
+            raise CLIError(f"--save-every {args.save_every} must divide --steps {args.steps}")
+        return args.save_every
+    k = max(1, -(-args.steps // MAX_SAVED))
+    while args.steps % k:
+        k += 1
+    return k
