@@ -124,3 +124,87 @@ def test_bad_inputs_are_value_errors(tmp_path):
     with pytest.raises(ValueError, match="not a jaxlagrange trajectory file"):
         jl.load_trajectory(tmp_path / "other.npz")
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_damaged_files_are_one_value_error(tmp_path):
+    # A real file cut short, or with bytes overwritten inside its arrays, fails to read with a ValueError that
+    # names it (never a zipfile or zlib error from deep inside numpy); so does metadata that is not a JSON object.
+    path = tmp_path / "whole.npz"
+    jl.save_trajectory(path, _random_traj(np.random.default_rng(7), S=50), system="x")
+    raw = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(raw[: len(raw) // 2])
+    (tmp_path / "noise.npz").write_bytes(raw[:300] + bytes(range(256)) * 2 + raw[812:])
+    for name in ("cut.npz", "noise.npz"):
+        with pytest.raises(ValueError, match=rf"cannot read trajectory file .*{name}.*truncated or corrupted"):
+            jl.load_trajectory(tmp_path / name)
+    np.save(tmp_path / "one.npy", np.zeros(3))
+    with pytest.raises(ValueError, match="holds a single array"):
+        jl.load_trajectory(tmp_path / "one.npy")
+    arrays = dict(np.load(path))
+    for text in ("[1, 2]", '{"metadata": 3}', "not json"):
+        np.savez(tmp_path / "meta.npz", **{**arrays, "metadata": np.asarray(text)})
+        with pytest.raises(ValueError, match="metadata"):
+            jl.load_trajectory(tmp_path / "meta.npz")
+
+
+def test_check_writable_names_the_problem(tmp_path):
+    (tmp_path / "file.txt").write_text("")
+    (tmp_path / "folder.npz").mkdir()
+    jlio.check_writable(tmp_path / "ok.npz")
+    for path, message in [
+        (tmp_path / "missing" / "x.npz", "does not exist"),
+        (tmp_path / "file.txt" / "x.npz", "is not a folder"),
+        (tmp_path / "folder.npz", "it is a folder"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            jlio.check_writable(path)
+    assert sorted(os.listdir(tmp_path)) == ["file.txt", "folder.npz"]
+
+
+_KILLED_MID_WRITE = """
+import os, signal, sys
+import numpy as np
+import jaxlagrange as jl
+import jaxlagrange._io as io
+
+def savez(f, **arrays):
+    f.write(b"x" * 1_000_000)
+    f.flush()
+    os.kill(os.getpid(), signal.SIGKILL)
+
+io.np.savez = savez
+jl.save_trajectory(sys.argv[1], jl.Trajectory(np.zeros(2), np.zeros((2, 1)), np.zeros((2, 1))))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "O_TMPFILE"), reason="needs O_TMPFILE (Linux)")
+def test_sigkill_mid_write_leaves_nothing_behind(tmp_path):
+    # SIGKILL cannot be caught, so nothing can clean up: with O_TMPFILE the half-written file never had a name, and
+    # the kernel frees it with the process. The folder is as empty as before (a 1 MB .tmp-* would be left otherwise).
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    out.mkdir()
+    r = subprocess.run([sys.executable, "-c", _KILLED_MID_WRITE, str(out / "f.npz")], check=False, timeout=240)
+    assert r.returncode == -9
+    assert os.listdir(out) == []
+
+
+def test_pending_named_temporaries_are_discarded(tmp_path, monkeypatch):
+    # The named route (no O_TMPFILE): while write() runs, the hidden file exists and is registered, and
+    # discard_partial_writes (what the command's signal exit calls) removes it.
+    monkeypatch.setattr(jlio, "_write_unnamed", lambda directory, tmp, write: False)
+    seen = []
+
+    def write(f):
+        f.write(b"partial")
+        seen.extend(os.listdir(tmp_path))
+        jlio.discard_partial_writes()
+        seen.append(len(os.listdir(tmp_path)))
+        raise OSError("stop here")
+
+    with pytest.raises(OSError, match="stop here"):
+        jlio.atomic_write(tmp_path / "f.npz", write)
+    assert len(seen) == 2 and seen[0].startswith(".tmp-") and seen[0].endswith(".npz") and seen[1] == 0
+    assert os.listdir(tmp_path) == []

@@ -11,6 +11,7 @@ import pytest
 from PIL import Image
 
 import jaxlagrange as jl
+from jaxlagrange._plot import plot_fit
 
 USER = Path(__file__).resolve().parent / "data" / "user_systems.py"
 
@@ -120,3 +121,51 @@ def test_animation_needs_positions(user, tmp_path):
     with pytest.raises(ValueError, match="positions"):
         jl.animate(system.lagrangian, traj, tmp_path / "x.gif")
     assert not (tmp_path / "x.gif").exists()
+
+
+def test_formats_are_refused_before_drawing(double_pendulum, tmp_path, monkeypatch):
+    # An unknown or missing picture extension, and an animation not named .gif, are refused before anything is
+    # computed (the diagnostics would fail the test if reached); a known vector format is written as that format.
+    import jaxlagrange._plot as jlplot
+
+    system, traj = double_pendulum
+
+    def reached(*args, **kwargs):
+        raise AssertionError("drawing started before the format was checked")
+
+    with monkeypatch.context() as m:
+        m.setattr(jlplot, "_flat_batch", reached)
+        with pytest.raises(ValueError, match=r"unknown picture format '\.xyz'.*\.png"):
+            jl.plot_trajectory(system, traj, tmp_path / "p.xyz")
+        with pytest.raises(ValueError, match="no extension"):
+            jl.plot_trajectory(system, traj, tmp_path / "p")
+        with pytest.raises(ValueError, match="GIF only"):
+            jl.animate(system, traj, tmp_path / "a.mp4")
+    assert os.listdir(tmp_path) == []
+    jl.plot_trajectory(system, traj, tmp_path / "p.svg")
+    assert (tmp_path / "p.svg").read_text().lstrip().startswith("<?xml") and "<svg" in (tmp_path / "p.svg").read_text()
+
+
+def test_fit_figure_shows_the_losses_and_both_trajectories(user, tmp_path):
+    # The loss panel is the history plus the final loss on a log axis; the coordinate panels draw the observed q of
+    # trajectory 0 and the refitted q_fit exactly as given (here x = cos t against a slightly slower cos 0.99 t).
+    system = user.driven_oscillator()
+    t = np.linspace(0.0, 2.0, 21)
+    observed = jl.Trajectory(t, np.stack([np.cos(t), np.cos(1.1 * t)])[..., None], None)
+    q_fit = np.cos(0.99 * t)[:, None]
+    losses = np.array([1.0, 0.1, 1e-3])
+    result = jl.FitResult(
+        params={"k": 1.0}, losses=losses, loss=1e-5, steps=3, wall_time=0.1, grad_norm={"k": 0.0}, initial_states=None
+    )
+    path = tmp_path / "fit.png"
+    fig = plot_fit(system, observed, q_fit, result, path, title="a fit")
+    ax_loss = next(ax for ax in fig.axes if ax.get_ylabel() == "loss")
+    assert ax_loss.get_yscale() == "log"
+    np.testing.assert_array_equal(ax_loss.lines[0].get_ydata(), [1.0, 0.1, 1e-3, 1e-5])
+    ax_x = next(ax for ax in fig.axes if ax.get_ylabel() == "x")
+    observed_line, fitted_line = ax_x.lines
+    np.testing.assert_array_equal(observed_line.get_xydata(), np.stack([t, np.cos(t)], -1))
+    np.testing.assert_array_equal(fitted_line.get_xydata(), np.stack([t, np.cos(0.99 * t)], -1))
+    assert "of trajectory 0" in ax_x.get_title() and fig.get_suptitle() == "a fit"
+    with Image.open(path) as im:
+        assert im.format == "PNG"

@@ -19,24 +19,24 @@ from __future__ import annotations
 
 import argparse
 
-from . import fit, run, sweep
-from . import list as list_command
 from ._load import user_error
 from ._options import CLIError, Parser, system_options
 from ._output import STDERR, error
 from ._signals import exit_on_signals
 
-COMMANDS = (list_command, run, sweep, fit)
-
 
 def build_parser() -> argparse.ArgumentParser:
+    # The command modules import the library's numerics; main imports them only once its signal handlers are set.
     import jaxlagrange as jl
+
+    from . import fit, run, sweep
+    from . import list as list_command
 
     parser = Parser(prog="jaxlagrange", description="Differentiable Lagrangian mechanics in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxlagrange {jl.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     common = system_options()
-    for command in COMMANDS:
+    for command in (list_command, run, sweep, fit):
         command.register(sub, common)
     return parser
 
