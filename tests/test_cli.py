@@ -600,3 +600,20 @@ def test_diverged_trajectories_are_reported_and_the_status_is_3(capsys, tmp_path
     assert abs(t_first / 0.1 - first) <= 2, (t_first, first)
     # what was computed before the failure is kept: finite states up to there
     assert np.all(np.isfinite(traj.q[1:, : first - 2]))
+
+
+def test_readme_command_line_examples_run(capsys, monkeypatch, tmp_path):
+    # Every command of the README's command-line blocks runs as written (from a scratch folder; the repository's
+    # own files by absolute path), with the exit status the README gives: 3 for the stiff spring, 0 otherwise.
+    import shlex
+
+    text = (REPO / "README.md").read_text()
+    blocks = re.findall(r"<!-- readme:cli -->\n```bash\n(.*?)```", text, flags=re.S)
+    lines = [line for block in blocks for line in block.splitlines() if line.startswith("jaxlagrange ")]
+    assert len(lines) >= 3
+    monkeypatch.chdir(tmp_path)
+    for line in lines:
+        argv = [a.replace("tests/data/", f"{REPO}/tests/data/") for a in shlex.split(line)[1:]]
+        rc, out, err = cli(capsys, *argv)
+        assert rc == (3 if "stiff_spring" in line else 0), f"{line}\n{out}\n{err}"
+    assert {"run.npz", "fit.json", "fit.png"} <= set(os.listdir(tmp_path))
