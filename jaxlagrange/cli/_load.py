@@ -64,9 +64,11 @@ def _load_user_file(spec: str) -> Source:
 
 
 def _what(e: BaseException) -> str:
+    """An exception in one line: its type and the first line of its message (JAX's run to paragraphs)."""
     if isinstance(e, SystemExit):
         return f"it called sys.exit({e.code!r})"
-    return f"{type(e).__name__}: {e}"
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
 
 
 def user_frame(e: BaseException) -> str | None:
