@@ -94,6 +94,13 @@ def output(kind: str):
     return check
 
 
+def progress_options(p: argparse.ArgumentParser, default: bool | None, on: str, off: str) -> None:
+    """``--progress`` / ``--no-progress`` (at most one), into ``args.progress``."""
+    bar = p.add_mutually_exclusive_group()
+    bar.add_argument("--progress", dest="progress", action="store_true", default=default, help=on)
+    bar.add_argument("--no-progress", dest="progress", action="store_false", help=off)
+
+
 def system_options() -> argparse.ArgumentParser:
     """The options of the commands that integrate a system (run, sweep)."""
     from .._integrators import METHODS

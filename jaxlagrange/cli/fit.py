@@ -14,7 +14,7 @@ import numpy as np
 from .._fit import _grid_indices, _windows
 from .._integrators import METHODS
 from ._load import Source, build, check_param_name, convert, load_data, resolve_system, signature, split_param
-from ._options import CLIError, output, positive_float, positive_int
+from ._options import CLIError, output, positive_float, positive_int, progress_options
 from ._output import STDERR, say, shown, warn, write
 
 
@@ -75,12 +75,7 @@ def register(sub, common) -> None:
         "--plot", type=output("figure"), metavar="FILE.png",
         help="write the loss history and the observed vs refitted trajectory",
     )  # fmt: skip
-    bar = p.add_mutually_exclusive_group()
-    bar.add_argument(
-        "--progress", dest="progress", action="store_true", default=True,
-        help="print the loss as it goes (default, on stderr)",
-    )  # fmt: skip
-    bar.add_argument("--no-progress", dest="progress", action="store_false", help="print only the result")
+    progress_options(p, True, "print the loss as it goes (default, on stderr)", "print only the result")
     p.set_defaults(func=main)
 
 

@@ -15,7 +15,7 @@ from .._diagnostics import conservation, constraint_values, energies, momenta_al
 from .._plot import _coord_names
 from .._progress import AbstractProgressMeter, NoProgressMeter, TqdmProgressMeter
 from ._load import build, parse_params, resolve_system
-from ._options import CLIError, nonneg_float, output, positive_int, save_every
+from ._options import CLIError, nonneg_float, output, positive_int, progress_options, save_every
 from ._options import initial_state as initial_state_of
 from ._output import STDERR, indices, metadata, say, shown, vector, warn, write
 
@@ -38,12 +38,7 @@ def register(sub, common) -> None:
     p.add_argument("--plot", type=output("figure"), metavar="FILE.png", help="write a summary figure (.png, .pdf, ...)")
     p.add_argument("--animate", type=output("gif"), metavar="FILE.gif", help="write an animation (GIF only)")
     p.add_argument("--frames", type=positive_int, default=100, help="frames in the animation (default 100)")
-    bar = p.add_mutually_exclusive_group()
-    bar.add_argument(
-        "--progress", dest="progress", action="store_true", default=None,
-        help="show a progress bar (default: when stderr is a terminal)",
-    )  # fmt: skip
-    bar.add_argument("--no-progress", dest="progress", action="store_false", help="never show a progress bar")
+    progress_options(p, None, "show a progress bar (default: when stderr is a terminal)", "never show a progress bar")
     p.set_defaults(func=main)
 
 
