@@ -3,6 +3,7 @@
 Layout of a file written by ``save_trajectory``:
 
 - ``t (S,)``, ``q (..., S, n)``, ``qdot (..., S, n)``, and ``multipliers (..., S, m)`` only when constrained;
+- ``ok (...)`` and ``failed_at (...)``, the run's failure report (``Trajectory.ok``), when the trajectory has one;
 - ``metadata``: a JSON string holding every scalar, string, list or dict given as metadata;
 - ``meta.<key>``: one array per array-valued metadata entry (kept as arrays so dtype and values survive exactly).
 
@@ -22,9 +23,9 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from ._simulate import Trajectory
+from ._trajectory import Trajectory
 
-_FIELDS = ("t", "q", "qdot", "multipliers")
+_FIELDS = ("t", "q", "qdot", "multipliers", "ok", "failed_at")
 _META_ARRAY = "meta."
 FORMAT_VERSION = 1
 
@@ -179,9 +180,9 @@ def read_arrays(path: str | os.PathLike, what: str = "trajectory file") -> dict[
 def load_trajectory(path: str | os.PathLike) -> tuple[Trajectory, dict[str, Any]]:
     """Read a file written by ``save_trajectory``: ``(Trajectory, metadata)``.
 
-    The trajectory's fields are NumPy arrays with the dtypes that were saved; ``multipliers`` is ``None`` when the
-    file has none. Nothing is unpickled (``allow_pickle=False``). A missing, truncated or corrupted file, or one
-    whose metadata is not a JSON object, raises a ``ValueError`` naming the file.
+    The trajectory's fields are NumPy arrays with the dtypes that were saved; ``multipliers``, ``ok`` and
+    ``failed_at`` are ``None`` when the file has none. Nothing is unpickled (``allow_pickle=False``). A missing,
+    truncated or corrupted file, or one whose metadata is not a JSON object, raises a ``ValueError`` naming it.
     """
     path = os.fspath(path)
     return trajectory_from_arrays(read_arrays(path), path)
@@ -202,5 +203,4 @@ def trajectory_from_arrays(arrays: dict[str, np.ndarray], path: str) -> tuple[Tr
     for name, value in arrays.items():
         if name.startswith(_META_ARRAY):
             metadata[name[len(_META_ARRAY) :]] = value
-    fields = {name: arrays[name] for name in _FIELDS if name in arrays}
-    return Trajectory(fields["t"], fields["q"], fields["qdot"], fields.get("multipliers")), metadata
+    return Trajectory(**{name: arrays[name] for name in _FIELDS if name in arrays}), metadata

@@ -208,3 +208,17 @@ def test_pending_named_temporaries_are_discarded(tmp_path, monkeypatch):
         jlio.atomic_write(tmp_path / "f.npz", write)
     assert len(seen) == 2 and seen[0].startswith(".tmp-") and seen[0].endswith(".npz") and seen[1] == 0
     assert os.listdir(tmp_path) == []
+
+
+def test_failure_report_survives_the_file(tmp_path):
+    # Trajectory.ok and failed_at go into the file as arrays and come back with their dtypes; a trajectory without
+    # them (measured data) comes back with None, as it went in.
+    traj = _random_traj(np.random.default_rng(8), batch=(3,))
+    ok, at = np.array([True, False, True]), np.array([-1, 4, -1], np.int32)
+    jl.save_trajectory(tmp_path / "f.npz", traj._replace(ok=ok, failed_at=at))
+    back, _ = jl.load_trajectory(tmp_path / "f.npz")
+    assert back.ok.dtype == bool and np.array_equal(back.ok, ok)
+    assert back.failed_at.dtype == np.int32 and np.array_equal(back.failed_at, at)
+    jl.save_trajectory(tmp_path / "g.npz", traj)
+    back, _ = jl.load_trajectory(tmp_path / "g.npz")
+    assert back.ok is None and back.failed_at is None
