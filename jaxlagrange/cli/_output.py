@@ -44,6 +44,9 @@ class _Survivor:
     def isatty(self) -> bool:
         return self._stream().isatty()
 
+    def fileno(self) -> int:  # tqdm reads the terminal's width through it
+        return self._stream().fileno()
+
 
 STDOUT = _Survivor("stdout")
 STDERR = _Survivor("stderr")
