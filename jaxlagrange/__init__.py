@@ -26,6 +26,7 @@ from ._motion import accelerations as accelerations
 from ._motion import constraint_forces as constraint_forces
 from ._motion import multipliers as multipliers
 from ._plot import animate as animate
+from ._plot import plot_fit as plot_fit
 from ._plot import plot_trajectory as plot_trajectory
 from ._progress import AbstractProgressMeter as AbstractProgressMeter
 from ._progress import NoProgressMeter as NoProgressMeter

@@ -146,11 +146,32 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
     return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1)
 
 
-@functools.partial(jax.jit, static_argnames=("static",))
-def _multipliers(data, qs, vs, ts, *, static):
-    problem = _routed(data, static, qs[:, 0], vs[:, 0], ts[0])
-    over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
-    return jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch"))
+def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch):
+    """The saves joined into a ``Trajectory`` (multipliers and failure report included) in one compiled call:
+    done op by op, this post-processing cost a fresh process more than a short run itself."""
+    B = math.prod(batch)
+    qs = jnp.concatenate(q_parts, axis=1)[:B]
+    vs = jnp.concatenate(v_parts, axis=1)[:B]
+    failed = failed[:B]
+    S, n = qs.shape[1], qs.shape[2]
+    ts = t0 + dt * jnp.arange(S, dtype=qs.dtype) * save_every
+    problem = combine(data, static)
+    lam = None
+    if problem.constrained:
+        problem = problem.routed(qs[0, 0], vs[0, 0], ts[0])
+        over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
+        lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+        lam = lam.reshape(*batch, S, lam.shape[-1])
+    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
+    return Trajectory(
+        ts,
+        qs.reshape(*batch, S, n),
+        vs.reshape(*batch, S, n),
+        lam,
+        (failed < 0).reshape(batch),
+        failed_at.reshape(batch),
+    )
 
 
 _BATCH = "batch"
@@ -337,18 +358,4 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    qs = jnp.concatenate(qs, axis=1)[:B]
-    vs = jnp.concatenate(vs, axis=1)[:B]
-    failed = failed[:B]
-    ts = t0 + dt * jnp.arange(n_saves + 1, dtype=dtype) * save_every
-    lam = _multipliers(data, qs, vs, ts, static=static) if problem.constrained else None
-    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
-    S = n_saves + 1
-    return Trajectory(
-        ts,
-        qs.reshape(*batch, S, n),
-        vs.reshape(*batch, S, n),
-        None if lam is None else lam.reshape(*batch, S, lam.shape[-1]),
-        (failed < 0).reshape(batch),
-        failed_at.reshape(batch),
-    )
+    return _finish(data, tuple(qs), tuple(vs), failed, t0, dt, static=static, save_every=save_every, batch=batch)

@@ -69,9 +69,9 @@ def test_no_import_cycles():
 
 def test_cli_is_thin():
     cli = PKG / "cli"
-    if not cli.is_dir():
-        return  # the command line is still one module; nothing to check yet
-    for path in cli.glob("*.py"):
+    modules = sorted(cli.glob("*.py"))
+    assert len(modules) >= 5, "the command line is a package with one module per command"
+    for path in modules:
         text = path.read_text()
         assert len(text.splitlines()) <= 400, f"{path.name} has {len(text.splitlines())} lines"
         tree = ast.parse(text)
