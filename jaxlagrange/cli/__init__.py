@@ -18,6 +18,7 @@ and when; everything computed was still written); 130 interrupted (Ctrl-C); 143 
 from __future__ import annotations
 
 import argparse
+import os
 
 from ._load import user_error
 from ._options import CLIError, Parser, system_options
@@ -41,12 +42,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_device_per_core(jax) -> None:
+    """As a program (not called in-process), ask for one CPU device per core before anything computes, so that
+    ``jl.simulate`` and ``jl.sweep`` spread a batch over every core. Too late once a backend exists: keep it."""
+    try:
+        jax.config.update("jax_num_cpu_devices", max(1, os.cpu_count() or 1))
+    except RuntimeError:
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     with exit_on_signals():
         try:
             args = build_parser().parse_args(argv)
             import jax
+
+            if argv is None:
+                _one_device_per_core(jax)
 
             # The command is a program, not a library call: it computes in float64 unless asked not to. The scoped
             # context manager leaves the global configuration (and an in-process caller's setting) untouched.
