@@ -40,7 +40,8 @@ _ENTRIES_BUDGET = 400
 @dataclasses.dataclass(frozen=True)
 class Problem:
     """``L(q, q̇, t)`` with holonomic constraints ``C(q, t)``, forces ``Q(q, q̇, t)``, velocity constraints
-    ``D(q, q̇, t)`` (each may be ``None``), the linear ``solver`` and the ``route`` (``"auto"`` until ``routed``)."""
+    ``D(q, q̇, t)`` (each may be ``None``), the linear ``solver``, the ``route`` (``"auto"`` until ``routed``) and
+    whether the entry route evaluates ``sin``/``cos`` with the plain-``jnp`` polynomials of ``_fastmath``."""
 
     lagrangian: Callable
     constraints: Callable | None = None
@@ -48,6 +49,7 @@ class Problem:
     velocity_constraints: Callable | None = None
     solver: str = dataclasses.field(default="cholesky", metadata={"static": True})
     route: str = dataclasses.field(default="auto", metadata={"static": True})
+    fast_math: bool = dataclasses.field(default=False, metadata={"static": True})
 
     @property
     def constrained(self) -> bool:
