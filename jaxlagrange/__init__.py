@@ -4,6 +4,11 @@ Write ``L(q, qdot, t)``; mass matrices, Euler–Lagrange accelerations, multipli
 autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, differentiable integrators.
 """
 
+from ._analysis import Equilibria as Equilibria
+from ._analysis import Linearization as Linearization
+from ._analysis import equilibria as equilibria
+from ._analysis import linearize as linearize
+from ._analysis import normal_modes as normal_modes
 from ._conserved import cyclic_coordinates as cyclic_coordinates
 from ._conserved import noether_charge as noether_charge
 from ._constraints import constraint_forces as constraint_forces
@@ -16,9 +21,15 @@ from ._dynamics import momenta as momenta
 from ._fit import FitResult as FitResult
 from ._fit import default_optimizer as default_optimizer
 from ._fit import fit as fit
+from ._forces import rayleigh as rayleigh
+from ._hamiltonian import hamilton_equations as hamilton_equations
+from ._hamiltonian import hamiltonian as hamiltonian
+from ._hamiltonian import poisson_bracket as poisson_bracket
+from ._hamiltonian import velocities as velocities
 from ._integrators import RK4 as RK4
 from ._integrators import AbstractIntegrator as AbstractIntegrator
 from ._integrators import Variational as Variational
+from ._interop import vector_field as vector_field
 from ._io import load_trajectory as load_trajectory
 from ._io import save_trajectory as save_trajectory
 from ._lyapunov import flow_jacobian as flow_jacobian

@@ -1,0 +1,332 @@
+"""Small oscillations: linearization, normal modes and equilibria.
+
+About a reference state ``(q₀, q̇₀)`` (an equilibrium, or a steady motion with constant ``q̇₀`` along cyclic
+coordinates), the Euler–Lagrange residual ``r(q, q̇, q̈, t) = d/dt ∂L/∂q̇ − ∂L/∂q − Q`` linearizes to
+
+    ``M δq̈ + C δq̇ + K δq = 0``,  ``M = ∂r/∂q̈``, ``C = ∂r/∂q̇``, ``K = ∂r/∂q``,
+
+all three by forward-mode autodiff at ``(q₀, q̇₀, q̈₀)`` (``q̈₀`` the reference acceleration, zero at an
+equilibrium). ``M`` is the mass matrix, ``C`` holds the gyroscopic (antisymmetric) and damping (symmetric) terms,
+``K`` the stiffness (the Hessian of ``V`` at a static equilibrium).
+
+With holonomic constraints ``C_α(q, t) = 0`` (seed's sign, ``M q̈ = f + Jᵀλ``, ``J = ∂C/∂q``), the motion stays on
+the surface: ``δq = T δs`` with ``T`` an ``(n, n − m)`` basis of the null space of ``J``. Varying ``r = Jᵀλ`` gives
+``r_q δq = λ^α ∂²C_α/∂q² δq + Jᵀ δλ``; ``Tᵀ Jᵀ = 0`` removes the unknown ``δλ``, so in the coordinates ``s``
+
+    ``M_s = Tᵀ M T``,  ``C_s = Tᵀ C T``,  ``K_s = Tᵀ (K − λ^α ∂²C_α/∂q²) T``,
+
+where the constraint curvature enters through the multipliers at equilibrium (the tension of a rod stiffens it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Callable
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import solve_triangular
+
+from ._constraints import multipliers
+from ._dynamics import accelerations, euler_lagrange_residual
+from ._newton import default_tol, newton, polish
+from ._pytree import combine, is_tracer, partition
+from ._system import System
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Linearization:
+    """``M δs̈ + C δṡ + K δs = 0`` about a reference state, in coordinates ``δq = basis @ δs``.
+
+    Unpacks as ``M, C, K = jl.linearize(...)``; ``basis`` is the identity ``(n, n)`` without constraints and an
+    orthonormal ``(n, n − m)`` basis of the constraint surface's tangent space with them. ``M``, ``C``, ``K`` are
+    ``(d, d)`` with ``d`` the number of degrees of freedom. A pytree (``jit``/``vmap`` return it).
+    """
+
+    M: jax.Array
+    C: jax.Array
+    K: jax.Array
+    basis: jax.Array
+
+    def __iter__(self):
+        return iter((self.M, self.C, self.K))
+
+
+class Modes(NamedTuple):
+    """``(frequencies, modes)`` of ``jl.normal_modes``."""
+
+    frequencies: jax.Array
+    modes: jax.Array
+
+
+class Equilibria(NamedTuple):
+    """The result of ``jl.equilibria``; every field has the batch shape ``...`` of the guesses.
+
+    q: ``(..., n)`` the equilibria found (the last Newton iterate where not converged).
+    converged: ``(...)`` bool, True where Newton's step fell below the tolerance and ``q`` is finite.
+    residual: ``(...)`` the largest entry of ``|q̈(q, q̇₀, t)|`` (and of ``|C(q, t)|`` with constraints) at ``q``.
+    steps: ``(...)`` Newton steps taken.
+    """
+
+    q: jax.Array
+    converged: jax.Array
+    residual: jax.Array
+    steps: jax.Array
+
+
+def _own_constraints(L, constraints):
+    return L.constraints if constraints is None and isinstance(L, System) else constraints
+
+
+def _state(name: str, q, qdot):
+    q = jnp.asarray(q)
+    if not jnp.issubdtype(q.dtype, jnp.floating):
+        q = q.astype(jnp.result_type(float))
+    qdot = jnp.zeros_like(q) if qdot is None else jnp.asarray(qdot, dtype=q.dtype)
+    if q.ndim != 1 or qdot.shape != q.shape:
+        raise ValueError(f"{name}: q_eq and qdot_eq must both have shape (n,), got {q.shape} and {qdot.shape}")
+    if not is_tracer(q, qdot) and not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+        raise ValueError(f"{name}: q_eq and qdot_eq must be finite")
+    return q, qdot
+
+
+def _tangent_basis(J):
+    """An ``(n, n − m)`` basis of the null space of ``J = ∂C/∂q``, differentiable in everything ``J`` depends on,
+    and the singular values of ``J`` (for the rank check).
+
+    The SVD's null-space basis is not unique (any rotation of it is one), and its derivative is undefined where
+    singular values coincide, as the zero ones do. So the SVD basis ``T₀`` is taken as a constant and projected
+    onto the null space of ``J``: ``T = (I − Jᵀ(JJᵀ)⁻¹J) T₀`` equals ``T₀`` in value and stays a basis of the null
+    space to first order when ``J`` moves; every quantity the basis is used for is invariant under its choice.
+    """
+    m = J.shape[0]
+    _, sv, Vt = jnp.linalg.svd(jax.lax.stop_gradient(J))
+    T0 = Vt[m:].T
+    return T0 - J.T @ jnp.linalg.solve(J @ J.T, J @ T0), sv
+
+
+# One jitted computation per problem: run op by op, the Jacobians of the residual and the multipliers take
+# seconds to dispatch. Parameters of a pytree L are data (``partition``), so new values do not recompile.
+@functools.partial(jax.jit, static_argnames=("static",))
+def _linearize(data, q, qdot, t, *, static):
+    """``(Linearization, C(q, t), singular values of ∂C/∂q)``; the last two ``None`` without constraints."""
+    L, C, Q = combine(data, static)
+    qddot = accelerations(L, C, Q)(q, qdot, t)
+    K, Cv, M = jax.jacfwd(euler_lagrange_residual(L, Q), argnums=(0, 1, 2))(q, qdot, qddot, t)
+    if C is None:
+        return Linearization(M, Cv, K, jnp.eye(q.shape[0], dtype=q.dtype)), None, None
+    lam = multipliers(L, C, Q)(q, qdot, t)
+    curvature = jax.hessian(lambda x: jnp.dot(lam, C(x, t)))(q)  # λ^α ∂²C_α/∂q²
+    T, sv = _tangent_basis(jax.jacfwd(C, argnums=0)(q, t))
+    return Linearization(T.T @ M @ T, T.T @ Cv @ T, T.T @ (K - curvature) @ T, T), C(q, t), sv
+
+
+def linearize(
+    L: Callable,
+    q_eq,
+    qdot_eq=None,
+    t=0.0,
+    *,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+) -> Linearization:
+    """The linearized Euler–Lagrange equations ``M δq̈ + C δq̇ + K δq = 0`` about ``(q_eq, qdot_eq)`` at ``t``.
+
+    ``q_eq``, ``qdot_eq`` (default zeros): ``(n,)``. Returns a ``Linearization`` that unpacks as ``(M, C, K)``,
+    each ``(d, d)``, and carries ``basis`` ``(n, d)``. Without constraints ``d = n`` and ``basis`` is the identity;
+    with holonomic constraints (a System's own by default) the equations are those of the coordinates ``δs`` of
+    the tangent space, ``δq = basis @ δs``, ``d = n − m`` (see the module docstring for the multiplier term).
+    A System's own forces are the default too; ``Q(q, q̇, t)`` enters ``K`` and ``C`` through its derivatives.
+
+    The reference acceleration ``q̈₀ = jl.accelerations(...)(q_eq, qdot_eq, t)`` is used in the Jacobians, so the
+    result is the variational equation along the motion through the reference state; it is the small-oscillation
+    problem where that state is an equilibrium or a steady motion (``q̈₀ = 0``). With constraints the reference
+    state must be at rest on the surface (``qdot_eq = 0``).
+    """
+    q, qdot = _state("linearize", q_eq, qdot_eq)
+    C = _own_constraints(L, constraints)
+    if isinstance(L, System) and forces is None:
+        forces = L.forces
+    if C is not None and not is_tracer(qdot) and np.any(np.asarray(qdot) != 0):
+        raise ValueError("linearize: with constraints, linearize about an equilibrium at rest (qdot_eq = 0)")
+    data, static = partition((L, C, forces))
+    lin, c, sv = _linearize(data, q, qdot, jnp.asarray(t, dtype=q.dtype), static=static)
+    if C is not None and not is_tracer(c, sv):
+        if not float(sv[-1]) > 1e3 * float(jnp.finfo(q.dtype).eps) * max(float(sv[0]), 1.0):
+            raise ValueError(
+                f"linearize: the constraints' Jacobian ∂C/∂q has rank < {c.shape[0]} at q_eq (dependent constraints)"
+            )
+        if float(jnp.max(jnp.abs(c))) > default_tol(q.dtype) * (1.0 + float(jnp.max(jnp.abs(q)))) ** 2:
+            raise ValueError(
+                f"linearize: q_eq is off the constraint surface (max |C| = {float(jnp.max(jnp.abs(c))):.3g}); "
+                "use jl.project or jl.equilibria(..., constraints=C) to find a point on it"
+            )
+    return lin
+
+
+def _fix_sign(V):
+    """Each column scaled by a unit of its own phase so that its largest entry is real and positive: eigenvectors
+    are defined up to that factor, and a fixed choice makes the modes reproducible (plots, tests)."""
+    i = jnp.argmax(jnp.abs(V), axis=0)
+    big = V[i, jnp.arange(V.shape[1])]
+    return V * (jnp.abs(big) / big)
+
+
+@jax.jit
+def _symmetric_modes(M, K, T):
+    # K v = ω² M v with M = R Rᵀ becomes the symmetric problem (R⁻¹ K R⁻ᵀ) w = ω² w, v = R⁻ᵀ w (M-orthonormal)
+    R = jnp.linalg.cholesky(0.5 * (M + M.T))
+    A = solve_triangular(R, solve_triangular(R, 0.5 * (K + K.T), lower=True).T, lower=True)
+    w2, W = jnp.linalg.eigh(0.5 * (A + A.T))
+    V = solve_triangular(R.T, W, lower=False)
+    return Modes(jnp.sign(w2) * jnp.sqrt(jnp.abs(w2)), _fix_sign(T @ V))
+
+
+@jax.jit
+def _quadratic_modes(M, Cv, K, T):
+    # (M s² + C s + K) v = 0 as the first-order system ẋ = A x on x = (δs, δṡ)
+    d = M.shape[0]
+    MinvK, MinvC = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, Cv], axis=1)), 2, axis=1)
+    A = jnp.block([[jnp.zeros_like(M), jnp.eye(d, dtype=M.dtype)], [-MinvK, -MinvC]])
+    s, V = jnp.linalg.eig(A)
+    omega = -1j * s
+    order = jnp.lexsort((omega.imag, omega.real))
+    modes = T.astype(V.dtype) @ V[:d, order]
+    return Modes(omega[order], _fix_sign(modes / jnp.linalg.norm(modes, axis=0)))
+
+
+def normal_modes(
+    L: Callable,
+    q_eq,
+    qdot_eq=None,
+    t=0.0,
+    *,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    method: str = "symmetric",
+) -> Modes:
+    """Normal modes about an equilibrium: ``(frequencies, modes)``.
+
+    ``method="symmetric"`` (default) solves ``K v = ω² M v`` for the ``linearize`` matrices (``C = 0``, ``K``
+    symmetric: a conservative system without gyroscopic terms). ``frequencies`` is ``(d,)``, sorted by ``ω²``
+    (one per degree of freedom, ``d = n − m`` with constraints), real: ``√ω²`` for a stable mode, and ``−√(−ω²)``
+    for an unstable one (``ω² < 0``: the mode grows as ``e^{|ω| t}``), so a negative frequency flags instability.
+    ``modes`` is ``(n, d)``, column ``k`` the mode of ``frequencies[k]`` in ``q``-space (mapped back through the
+    tangent basis with constraints), normalized in the kinetic metric, ``modesᵀ M modes = I``, with its largest
+    entry positive. On concrete inputs a nonzero ``C`` or an asymmetric ``K`` is refused with a ``ValueError``.
+
+    ``method="quadratic"`` solves the quadratic eigenproblem ``(M s² + C s + K) v = 0`` by the eigenvalues of the
+    state matrix ``[[0, I], [−M⁻¹K, −M⁻¹C]]``, for gyroscopic and damped systems (and steady motions, where
+    ``K`` can be asymmetric). It returns all ``2d`` solutions as complex ``frequencies`` ``ω = −i s``
+    (``δq ∝ Re(v e^{iωt})``), sorted by real part: a stable undamped system gives pairs ``±ω`` (the last ``d`` are
+    the positive ones), ``Im ω > 0`` is a decaying mode and ``Im ω < 0`` a growing one. ``modes`` is
+    ``(n, 2d)`` complex, unit columns with the largest entry real positive. This route uses
+    ``jnp.linalg.eig``, which JAX runs on CPU and differentiates only for the eigenvalues.
+    """
+    if method not in ("symmetric", "quadratic"):
+        raise ValueError(f"normal_modes: method must be 'symmetric' or 'quadratic', got {method!r}")
+    M, Cv, K, T = dataclasses.astuple(linearize(L, q_eq, qdot_eq, t, constraints=constraints, forces=forces))
+    if method == "quadratic":
+        return _quadratic_modes(M, Cv, K, T)
+    if not is_tracer(M, Cv, K):
+        scale = float(jnp.sqrt(jnp.max(jnp.abs(M)) * jnp.max(jnp.abs(K)))) or 1.0
+        if float(jnp.max(jnp.abs(Cv))) > default_tol(M.dtype) * scale:
+            raise ValueError(
+                "normal_modes: the linearization has velocity terms C ≠ 0 (gyroscopic or damping forces); "
+                "use method='quadratic' for the state-space eigenvalues"
+            )
+        if float(jnp.max(jnp.abs(K - K.T))) > default_tol(M.dtype) * float(jnp.max(jnp.abs(K)) or 1.0):
+            raise ValueError(
+                "normal_modes: the stiffness K is not symmetric (a steady motion, or position-dependent "
+                "non-conservative forces); use method='quadratic'"
+            )
+    return _symmetric_modes(M, K, T)
+
+
+def equilibria(
+    L: Callable,
+    q_guess,
+    qdot_eq=None,
+    t=0.0,
+    *,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    tol: float | None = None,
+    max_steps: int = 50,
+) -> Equilibria:
+    """Equilibria (or steady motions at velocity ``qdot_eq``) near each guess, by Newton's method.
+
+    Solves ``q̈(q, q̇₀, t) = 0`` with ``q̈ = jl.accelerations(L, constraints, forces)`` and ``q̇₀ = qdot_eq``
+    (default zeros): at rest this is ``∂V_eff/∂q = 0``, the generalized force at rest ``∂L/∂q + Q`` vanishing
+    (``V_eff = −L(q, 0, t)``; for a bead on a hoop rotating at ``ω``, ``V − ½ m R² ω² sin²θ``). With holonomic
+    constraints (a System's own by default) ``C(q, t) = 0`` is solved with it. Steps are least-squares Newton
+    steps ``δq = −F_q⁺ F`` (pseudo-inverse: cyclic coordinates make ``F_q`` singular and stay where they are),
+    halved until the residual decreases; converged when the step is below ``tol (1 + ‖q‖∞)`` (default ``√eps``),
+    after which two more full steps bring ``q`` to rounding. ``jax.grad`` gives the implicit derivative ``∂q/∂θ``
+    of the equilibrium with respect to parameters of ``L``.
+
+    ``q_guess``: ``(..., n)``, leading axes a batch of guesses; ``qdot_eq``: ``(n,)`` or ``(..., n)``.
+    Returns ``Equilibria(q, converged, residual, steps)`` with the batch shape; nothing is raised for guesses
+    that do not converge: check ``converged``.
+    """
+    q_guess = jnp.asarray(q_guess)
+    if not jnp.issubdtype(q_guess.dtype, jnp.floating):
+        q_guess = q_guess.astype(jnp.result_type(float))
+    if q_guess.ndim < 1:
+        raise ValueError(f"equilibria: q_guess must have shape (..., n), got {q_guess.shape}")
+    qdot = jnp.zeros_like(q_guess) if qdot_eq is None else jnp.asarray(qdot_eq, dtype=q_guess.dtype)
+    try:
+        qdot = jnp.broadcast_to(qdot, q_guess.shape)
+    except ValueError:
+        raise ValueError(
+            f"equilibria: qdot_eq of shape {qdot.shape} does not fit q_guess of shape {q_guess.shape}"
+        ) from None
+    if not is_tracer(q_guess, qdot) and not (np.all(np.isfinite(q_guess)) and np.all(np.isfinite(qdot))):
+        raise ValueError("equilibria: q_guess and qdot_eq must be finite")
+    C = _own_constraints(L, constraints)
+    if isinstance(L, System) and forces is None:
+        forces = L.forces
+    data, static = partition((L, C, forces))
+    tol = default_tol(q_guess.dtype) if tol is None else float(tol)
+    n = q_guess.shape[-1]
+    out = _equilibria(
+        data,
+        q_guess.reshape(-1, n),
+        qdot.reshape(-1, n),
+        jnp.asarray(t, dtype=q_guess.dtype),
+        static=static,
+        tol=tol,
+        max_steps=int(max_steps),
+    )
+    batch = q_guess.shape[:-1]
+    return Equilibria(
+        out.q.reshape(q_guess.shape),
+        out.converged.reshape(batch),
+        out.residual.reshape(batch),
+        out.steps.reshape(batch),
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("static", "tol", "max_steps"))
+def _equilibria(data, q_guess, qdot, t, *, static, tol, max_steps):
+    """``equilibria`` on a flat batch ``(B, n)``, one Newton solve per guess."""
+    L, C, Q = combine(data, static)
+    a = accelerations(L, C, Q)
+
+    def one(q0, v0):
+        def F(x):
+            r = a(x, v0, t)
+            return r if C is None else jnp.concatenate([r, C(x, t)])
+
+        def direction(x, r):
+            return -jnp.linalg.pinv(jax.jacfwd(F)(x)) @ r
+
+        x, ok, steps = newton(F, direction, q0, tol=tol, max_steps=max_steps)
+        x = jnp.where(ok, polish(F, direction, x), x)
+        return Equilibria(x, ok, jnp.max(jnp.abs(F(x))), steps)
+
+    return jax.vmap(one)(q_guess, qdot)
