@@ -35,8 +35,14 @@ def newton(F: Callable, direction: Callable, x0, *, tol: float, max_steps: int):
     """Damped Newton on ``F(x) = 0`` from ``x0`` (one problem, no batch axes).
 
     Returns ``(x, converged, steps)``: converged where the last full Newton step was below ``tol (1 + ‖x‖∞)``
-    and ``x`` is finite.
+    and ``x`` is finite. No gradient flows through ``x`` (see ``polish``).
     """
+    # Stopped inside the loop, not only after it: parameters that F closes over (a traced mass, a closure's
+    # variable under jax.grad) would otherwise give the loop carry a tangent, which reverse mode cannot transpose.
+    F_, direction_ = F, direction
+    F = lambda x: lax.stop_gradient(F_(x))  # noqa: E731
+    direction = lambda x, r: lax.stop_gradient(direction_(x, r))  # noqa: E731
+    x0 = lax.stop_gradient(x0)
 
     def line_search(x, r, delta):
         r_norm = _norm(r)
