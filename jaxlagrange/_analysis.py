@@ -68,7 +68,8 @@ class Equilibria(NamedTuple):
 
     q: ``(..., n)`` the equilibria found (the last Newton iterate where not converged).
     converged: ``(...)`` bool, True where Newton's step fell below the tolerance and ``q`` is finite.
-    residual: ``(...)`` the largest entry of ``|q̈(q, q̇₀, t)|`` (and of ``|C(q, t)|`` with constraints) at ``q``.
+    residual: ``(...)`` the largest entry of ``|r(q, q̇₀, 0, t) − Jᵀλ|`` (a generalized force; ``r`` the
+      Euler–Lagrange residual) and of ``|C(q, t)|`` with constraints, at ``q``.
     steps: ``(...)`` Newton steps taken.
     """
 
@@ -260,11 +261,12 @@ def equilibria(
 ) -> Equilibria:
     """Equilibria (or steady motions at velocity ``qdot_eq``) near each guess, by Newton's method.
 
-    Solves ``q̈(q, q̇₀, t) = 0`` with ``q̈ = jl.accelerations(L, constraints, forces)`` and ``q̇₀ = qdot_eq``
-    (default zeros): at rest this is ``∂V_eff/∂q = 0``, the generalized force at rest ``∂L/∂q + Q`` vanishing
-    (``V_eff = −L(q, 0, t)``; for a bead on a hoop rotating at ``ω``, ``V − ½ m R² ω² sin²θ``). With holonomic
-    constraints (a System's own by default) ``C(q, t) = 0`` is solved with it. Steps are least-squares Newton
-    steps ``δq = −F_q⁺ F`` (pseudo-inverse: cyclic coordinates make ``F_q`` singular and stay where they are),
+    Solves ``q̈(q, q̇₀, t) = 0`` (``q̇₀ = qdot_eq``, default zeros) as the Euler–Lagrange residual at ``q̈ = 0``,
+    ``r(q, q̇₀, 0, t) = 0``: at rest this is ``∂V_eff/∂q = 0``, the generalized force at rest ``∂L/∂q + Q``
+    vanishing (``V_eff = −L(q, 0, t)``; for a bead on a hoop rotating at ``ω``, ``V − ½ m R² ω² sin²θ``). With
+    holonomic constraints (a System's own by default) the unknowns are ``(q, λ)`` and the equations
+    ``r = Jᵀλ``, ``C(q, t) = 0``. Steps are least-squares Newton steps ``δx = −F_x⁺ F`` (pseudo-inverse: cyclic
+    coordinates make ``F_x`` singular and stay where they are),
     halved until the residual decreases; converged when the step is below ``tol (1 + ‖q‖∞)`` (default ``√eps``),
     after which two more full steps bring ``q`` to rounding. ``jax.grad`` gives the implicit derivative ``∂q/∂θ``
     of the equilibrium with respect to parameters of ``L``.
@@ -313,20 +315,32 @@ def equilibria(
 
 @functools.partial(jax.jit, static_argnames=("static", "tol", "max_steps"))
 def _equilibria(data, q_guess, qdot, t, *, static, tol, max_steps):
-    """``equilibria`` on a flat batch ``(B, n)``, one Newton solve per guess."""
+    """``equilibria`` on a flat batch ``(B, n)``, one Newton solve per guess.
+
+    The unknowns are ``q`` (and ``λ`` with constraints) and the equations the Euler–Lagrange residual at
+    ``q̈ = 0``, ``r(q, q̇₀, 0, t) − Jᵀλ = 0`` (with ``C(q, t) = 0``): the same roots as ``q̈ = 0``, without the
+    solves that ``jl.accelerations`` would put into every Newton step (and into its compile time).
+    """
     L, C, Q = combine(data, static)
-    a = accelerations(L, C, Q)
+    r = euler_lagrange_residual(L, Q)
+    n = q_guess.shape[-1]
 
     def one(q0, v0):
+        zero = jnp.zeros_like(q0)
+
         def F(x):
-            r = a(x, v0, t)
-            return r if C is None else jnp.concatenate([r, C(x, t)])
+            q = x[:n]
+            if C is None:
+                return r(q, v0, zero, t)
+            lam = x[n:]
+            return jnp.concatenate([r(q, v0, zero, t) - jax.jacfwd(C)(q, t).T @ lam, C(q, t)])
 
-        def direction(x, r):
-            return -jnp.linalg.pinv(jax.jacfwd(F)(x)) @ r
+        def direction(x, res):
+            return -jnp.linalg.pinv(jax.jacfwd(F)(x)) @ res
 
-        x, ok, steps = newton(F, direction, q0, tol=tol, max_steps=max_steps)
+        x0 = q0 if C is None else jnp.concatenate([q0, jnp.zeros(jax.eval_shape(C, q0, t).shape, q0.dtype)])
+        x, ok, steps = newton(F, direction, x0, tol=tol, max_steps=max_steps)
         x = jnp.where(ok, polish(F, direction, x), x)
-        return Equilibria(x, ok, jnp.max(jnp.abs(F(x))), steps)
+        return Equilibria(x[:n], ok, jnp.max(jnp.abs(F(x))), steps)
 
     return jax.vmap(one)(q_guess, qdot)

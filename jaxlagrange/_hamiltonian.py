@@ -9,6 +9,7 @@ quadratic in ``q̇``; a few steps for e.g. the relativistic particle, where the 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 import jax
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 from ._dynamics import mass_matrix, momenta
 from ._linalg import lu_solve
 from ._newton import default_tol, newton, polish
+from ._pytree import combine, partition
 from ._system import System
 
 
@@ -30,6 +32,51 @@ def _check_pair(name: str, q, p):
     return q, p
 
 
+def _solve_velocities(L, q, p, t, tol, max_steps):
+    """``q̇`` with ``∂L/∂q̇(q, q̇, t) = p`` (see ``velocities``)."""
+    p_of = momenta(L)
+    M_of = mass_matrix(L)
+
+    def F(x):
+        return p_of(q, x, t) - p
+
+    def direction(x, r):
+        # Gaussian elimination in plain jnp: no LAPACK call, so a vmap over a scan cannot deadlock XLA:CPU
+        return -lu_solve(M_of(q, x, t), r)
+
+    tol = default_tol(q.dtype) if tol is None else tol
+    x, ok, _ = newton(F, direction, jnp.zeros_like(p), tol=tol, max_steps=max_steps)
+    return jnp.where(ok, polish(F, direction, x), jnp.nan)
+
+
+# One jitted computation per Lagrangian (its array leaves are data, so new parameter values do not recompile):
+# run op by op, the Newton solve's many small operations take seconds to dispatch.
+@functools.partial(jax.jit, static_argnames=("static", "what", "tol", "max_steps"))
+def _legendre(data, q, p, t, *, static, what, tol, max_steps):
+    L, Q = combine(data, static)
+    t = jnp.asarray(t, dtype=q.dtype)
+    v = _solve_velocities(L, q, p, t, tol, max_steps)
+    if what == "velocities":
+        return v
+    if what == "hamiltonian":
+        return jnp.dot(p, v) - L(q, v, t)
+    pdot = jax.grad(L, argnums=0)(q, v, t)
+    if Q is not None:
+        pdot = pdot + jnp.asarray(Q(q, v, t), dtype=q.dtype)
+    return v, pdot
+
+
+def _legendre_fn(name: str, L, forces, tol, max_steps):
+    data, static = partition((L, forces))
+    tol = None if tol is None else float(tol)
+
+    def f(q, p, t):
+        q, p = _check_pair(name, q, p)
+        return _legendre(data, q, p, t, static=static, what=name, tol=tol, max_steps=int(max_steps))
+
+    return f
+
+
 def velocities(L: Callable, *, tol: float | None = None, max_steps: int = 50) -> Callable:
     """The inverse Legendre transform ``q̇(q, p, t)``, shape ``(n,)``: the solution of ``∂L/∂q̇(q, q̇, t) = p``.
 
@@ -37,46 +84,24 @@ def velocities(L: Callable, *, tol: float | None = None, max_steps: int = 50) ->
     residual decreases (so that e.g. the relativistic particle's iterate stays below ``c``); stopped when the
     Newton step is below ``tol (1 + ‖q̇‖∞)`` (default ``√eps`` of the dtype), then two more full steps bring it to
     rounding and give exact first and second derivatives (``jax.grad``/``jax.hessian`` work; the loop itself is
-    not differentiated). For ``L`` quadratic in ``q̇`` the first step is exact. Entries are NaN where Newton did
-    not converge in ``max_steps`` (``M`` singular, or no ``q̇`` with that momentum).
+    not differentiated). For ``L`` quadratic in ``q̇`` the first step is exact, and the second one, below the
+    tolerance, ends the loop. Entries are NaN where Newton did not converge in ``max_steps`` (``M`` singular, or
+    no ``q̇`` with that momentum).
     """
-
-    p_of = momenta(L)
-    M_of = mass_matrix(L)
-
-    def v(q, p, t):
-        q, p = _check_pair("velocities", q, p)
-
-        def F(x):
-            return p_of(q, x, t) - p
-
-        def direction(x, r):
-            # Gaussian elimination in plain jnp: no LAPACK call, so a vmap over a scan cannot deadlock XLA:CPU
-            return -lu_solve(M_of(q, x, t), r)
-
-        tol_ = default_tol(q.dtype) if tol is None else tol
-        x, ok, _ = newton(F, direction, jnp.zeros_like(p), tol=tol_, max_steps=max_steps)
-        return jnp.where(ok, polish(F, direction, x), jnp.nan)
-
-    return v
+    return _legendre_fn("velocities", L, None, tol, max_steps)
 
 
-def hamiltonian(L: Callable, **newton_options) -> Callable:
+def hamiltonian(L: Callable, *, tol: float | None = None, max_steps: int = 50) -> Callable:
     """``H(q, p, t) = p·q̇ − L(q, q̇, t)`` at ``q̇ = velocities(L)(q, p, t)``, shape ``()``.
 
-    ``newton_options`` (``tol``, ``max_steps``) go to ``velocities``.
+    ``tol`` and ``max_steps`` are those of ``velocities``.
     """
-    v_of = velocities(L, **newton_options)
-
-    def H(q, p, t):
-        q, p = _check_pair("hamiltonian", q, p)
-        v = v_of(q, p, t)
-        return jnp.dot(p, v) - L(q, v, jnp.asarray(t, dtype=q.dtype))
-
-    return H
+    return _legendre_fn("hamiltonian", L, None, tol, max_steps)
 
 
-def hamilton_equations(L: Callable, forces: Callable | None = None, **newton_options) -> Callable:
+def hamilton_equations(
+    L: Callable, forces: Callable | None = None, *, tol: float | None = None, max_steps: int = 50
+) -> Callable:
     """``(q̇, ṗ)(q, p, t)``, each ``(n,)``: ``q̇ = ∂H/∂p`` and ``ṗ = −∂H/∂q + Q``.
 
     By the identities of the Legendre transform these are ``q̇ = velocities(L)(q, p, t)`` and
@@ -90,19 +115,7 @@ def hamilton_equations(L: Callable, forces: Callable | None = None, **newton_opt
                 "(jl.point_transform) and use that Lagrangian"
             )
         forces = L.forces if forces is None else forces
-    v_of = velocities(L, **newton_options)
-    dL_dq = jax.grad(L, argnums=0)
-
-    def equations(q, p, t):
-        q, p = _check_pair("hamilton_equations", q, p)
-        t = jnp.asarray(t, dtype=q.dtype)
-        v = v_of(q, p, t)
-        pdot = dL_dq(q, v, t)
-        if forces is not None:
-            pdot = pdot + jnp.asarray(forces(q, v, t), dtype=q.dtype)
-        return v, pdot
-
-    return equations
+    return _legendre_fn("hamilton_equations", L, forces, tol, max_steps)
 
 
 def poisson_bracket(f: Callable, g: Callable) -> Callable:
