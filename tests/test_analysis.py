@@ -87,9 +87,15 @@ def test_frequencies_match_fft_of_a_simulated_small_oscillation():
 # --- rotating hoop: equilibria and a steady motion -------------------------------------------------------------
 
 
-def hoop(omega, R=1.0, m=1.0, g=G):
-    """Bead on a hoop of radius R spun at ω about its vertical diameter, θ from the bottom."""
-    return lambda q, v, t: 0.5 * m * R**2 * (v[0] ** 2 + omega**2 * jnp.sin(q[0]) ** 2) + m * g * R * jnp.cos(q[0])
+def hoop_lagrangian(omega, q, v, t, R=1.0, m=1.0, g=G):
+    """Bead on a hoop of radius R spun at ω about its vertical diameter, θ from the bottom:
+    L = ½ m R² (θ̇² + ω² sin²θ) + m g R cos θ."""
+    return 0.5 * m * R**2 * (v[0] ** 2 + omega**2 * jnp.sin(q[0]) ** 2) + m * g * R * jnp.cos(q[0])
+
+
+def hoop(omega):
+    # a Partial: ω is data, so every ω (and every tracer of it) reuses one compiled computation
+    return Partial(hoop_lagrangian, omega)
 
 
 def test_bead_on_rotating_hoop():
@@ -97,18 +103,18 @@ def test_bead_on_rotating_hoop():
     # for ω² > g/R, with growth rate √(ω² − g/R)
     omega, R = 5.0, 1.0
     theta0 = np.arccos(G / (omega**2 * R))
-    eq = jl.equilibria(hoop(omega, R), jnp.array([[0.2], [1.0], [-1.3], [3.0]]))
+    eq = jl.equilibria(hoop(omega), jnp.array([[0.2], [1.0], [-1.3], [3.0]]))
     assert eq.q.shape == (4, 1) and eq.converged.shape == (4,)
     assert bool(jnp.all(eq.converged)) and float(jnp.max(eq.residual)) < 1e-13
     np.testing.assert_allclose(eq.q[:, 0], [0.0, theta0, -theta0, np.pi], atol=1e-14)
-    w, _ = jl.normal_modes(hoop(omega, R), eq.q[1])
+    w, _ = jl.normal_modes(hoop(omega), eq.q[1])
     np.testing.assert_allclose(w, [omega * np.sin(theta0)], rtol=1e-13)
-    w_bottom, _ = jl.normal_modes(hoop(omega, R), jnp.zeros(1))
+    w_bottom, _ = jl.normal_modes(hoop(omega), jnp.zeros(1))
     np.testing.assert_allclose(w_bottom, [-np.sqrt(omega**2 - G / R)], rtol=1e-13)
 
 
 def test_grad_and_vmap_through_equilibria_and_modes():
-    # dΩ/dω with Ω² = ω² − g²/(ω⁴R²)·ω² … i.e. Ω = √(ω² − g²/(ω² R²)), through the Newton solve (implicit derivative)
+    # dΩ/dω of Ω = ω sin θ₀ = √(ω² − g²/(ω² R²)), through the Newton solve (its implicit derivative)
     def Omega(omega):
         eq = jl.equilibria(hoop(omega), jnp.array([1.0]))
         return jl.normal_modes(hoop(omega), eq.q).frequencies[0]
@@ -127,7 +133,9 @@ def test_grad_jit_vmap_of_normal_modes():
     model = lambda l2, g: systems.catalog()["double_pendulum"](m2=0.8, l2=l2, g=g)
     w2 = lambda l2, g: jl.normal_modes(model(l2, g), jnp.zeros(2)).frequencies ** 2
     closed = lambda l2, g: double_pendulum_omega2(1.0, 0.8, 1.0, l2, g)
-    np.testing.assert_allclose(jax.grad(lambda l: w2(l, G)[1])(0.6), jax.grad(lambda l: closed(l, G)[1])(0.6), rtol=1e-12)
+    np.testing.assert_allclose(
+        jax.grad(lambda l: w2(l, G)[1])(0.6), jax.grad(lambda l: closed(l, G)[1])(0.6), rtol=1e-12
+    )
     gs = jnp.array([1.6, 9.81, 24.8])
     np.testing.assert_allclose(jax.vmap(lambda g: w2(0.6, g))(gs), jax.vmap(lambda g: closed(0.6, g))(gs), rtol=1e-13)
     # the constrained twin under jit and jacfwd (the tangent basis is differentiable in the rod lengths)
@@ -165,7 +173,9 @@ def test_conical_pendulum_against_sympy_linearizer():
 
     th, ph = dynamicsymbols("theta phi")
     tt = sp.Symbol("t")
-    Ls = sp.Rational(1, 2) * m_ * l_**2 * (th.diff(tt) ** 2 + sp.sin(th) ** 2 * ph.diff(tt) ** 2) + m_ * G * l_ * sp.cos(th)
+    Ls = sp.Rational(1, 2) * m_ * l_**2 * (
+        th.diff(tt) ** 2 + sp.sin(th) ** 2 * ph.diff(tt) ** 2
+    ) + m_ * G * l_ * sp.cos(th)
     LM = LagrangesMethod(Ls, [th, ph])
     LM.form_lagranges_equations()
     op = {th: th0, ph: 0.0, th.diff(tt): 0.0, ph.diff(tt): Om0, th.diff(tt, 2): 0.0, ph.diff(tt, 2): 0.0}
@@ -178,7 +188,9 @@ def test_conical_pendulum_against_sympy_linearizer():
     assert w.shape == (4,) and V.shape == (2, 4)
     np.testing.assert_allclose(w[-1].real, Om0 * np.sqrt(1 + 3 * np.cos(th0) ** 2), rtol=1e-12)
     np.testing.assert_allclose(w[-1].imag, 0.0, atol=1e-9)
-    np.testing.assert_allclose(np.sort(np.abs(w.real))[-2:], np.sort(np.abs(np.linalg.eigvals(A).imag))[-2:], rtol=1e-12)
+    np.testing.assert_allclose(
+        np.sort(np.abs(w.real))[-2:], np.sort(np.abs(np.linalg.eigvals(A).imag))[-2:], rtol=1e-12
+    )
 
 
 def test_charged_particle_in_a_trap_gyroscopic_frequencies():
