@@ -144,7 +144,7 @@ def test_grad_jit_vmap_of_normal_modes():
     wt = jax.jit(lambda l2: jl.normal_modes(twin(l2), q_eq(l2)).frequencies ** 2)
     np.testing.assert_allclose(wt(0.6), closed(0.6, G), rtol=1e-13)
     np.testing.assert_allclose(jax.jacfwd(wt)(0.6), jax.jacfwd(closed)(0.6, G), rtol=1e-10)
-    lin = jax.jit(lambda q: jl.linearize(twin(0.6), q))(q_eq(0.6))
+    lin = jax.jit(lambda q: jl.linearize(model(0.6, G), q))(jnp.zeros(2))  # a pytree, returned from jit
     assert isinstance(lin, jl.Linearization) and lin.K.shape == (2, 2)
 
 

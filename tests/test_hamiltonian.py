@@ -47,9 +47,14 @@ def test_charged_particle_hamiltonian():
     np.testing.assert_allclose(pdot, -dHq, rtol=1e-13, atol=1e-15)
 
 
-def relativistic(m, c, k):
+def relativistic_lagrangian(m, c, k, q, v, t):
     """L = −m c² √(1 − v²/c²) − ½ k r²; p = γ m v is nonlinear in v."""
-    return lambda q, v, t: -m * c**2 * jnp.sqrt(1 - v @ v / c**2) - 0.5 * k * q @ q
+    return -m * c**2 * jnp.sqrt(1 - v @ v / c**2) - 0.5 * k * q @ q
+
+
+def relativistic(m, c, k):
+    # a Partial: the parameters are data, so every value (and every tracer) reuses one compiled solve
+    return Partial(relativistic_lagrangian, m, c, k)
 
 
 @pytest.mark.parametrize("scale", [0.3, 3.0, 100.0])
@@ -69,21 +74,20 @@ def test_relativistic_particle(scale):
 
 
 def test_relativistic_derivatives_are_exact():
-    # derivatives through the Newton solve: ∂H/∂p = q̇, the Hessian ∂²H/∂p² = (c²/E)(I − c² p pᵀ/E²), and the
-    # derivative in a parameter of L, ∂H/∂m = m c⁴/E
-    c, k = 2.0, 0.7
+    # derivatives through the Newton solve: ∂H/∂p = q̇ = p c²/E, the derivative in a parameter of L,
+    # ∂H/∂m = m c⁴/E, and the Hessian ∂²H/∂p² = (c²/E)(I − c² p pᵀ/E²)
+    c, k, m = 2.0, 0.7, 1.3
     q, p = jnp.array([0.1, -0.4, 0.3]), jnp.array([2.0, -1.0, 3.5])
 
-    def H_of(m):
-        return jl.hamiltonian(relativistic(m, c, k))(q, p, 0.0)
+    def H(p_, m_):
+        return jl.hamiltonian(relativistic(m_, c, k))(q, p_, 0.0)
 
-    m = 1.3
     E = jnp.sqrt(p @ p * c**2 + m**2 * c**4)
-    H = jl.hamiltonian(relativistic(m, c, k))
-    np.testing.assert_allclose(jax.grad(H, argnums=1)(q, p, 0.0), p * c**2 / E, rtol=1e-14)
-    hess = jax.hessian(H, argnums=1)(q, p, 0.0)
+    dH_dp, dH_dm = jax.grad(H, argnums=(0, 1))(p, m)
+    np.testing.assert_allclose(dH_dp, p * c**2 / E, rtol=1e-14)
+    np.testing.assert_allclose(dH_dm, m * c**4 / E, rtol=1e-13)
+    hess = jax.hessian(H, argnums=0)(p, m)
     np.testing.assert_allclose(hess, c**2 / E * (jnp.eye(3) - c**2 * jnp.outer(p, p) / E**2), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(jax.grad(H_of)(m), m * c**4 / E, rtol=1e-13)
 
 
 def test_canonical_brackets_and_angular_momentum_algebra():
