@@ -56,7 +56,7 @@ def test_tsit5_adaptive_matches_dop853():
     sol = solve(jl.vector_field(dp), (dp.q0, dp.qdot0), 2.0)
     ref = solve_ivp(double_pendulum_rhs, (0.0, 2.0), [2.0, 2.5, 0.0, 0.0], method="DOP853", rtol=1e-13, atol=1e-13)
     y = np.concatenate([sol.ys[0][-1], sol.ys[1][-1]])
-    np.testing.assert_allclose(y, ref.y[:, -1], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(y, ref.y[:, -1], rtol=0, atol=1e-8)  # measured 1.2e-9
 
 
 def test_event_finds_the_quarter_period():
@@ -66,7 +66,7 @@ def test_event_finds_the_quarter_period():
     event = diffrax.Event(lambda t, y, args, **kw: y[0][0], root_finder=optx.Newton(rtol=1e-13, atol=1e-13))
     sol = solve(jl.vector_field(pendulum), (jnp.array([phi0]), jnp.zeros(1)), 10.0, rtol=1e-12, atol=1e-12, event=event)
     quarter = np.sqrt(l / G) * ellipk(np.sin(phi0 / 2) ** 2)
-    assert abs(float(sol.ts[-1]) - quarter) < 1e-9, (float(sol.ts[-1]), quarter)
+    assert abs(float(sol.ts[-1]) - quarter) < 1e-11, (float(sol.ts[-1]), quarter)  # measured 1e-13
     np.testing.assert_allclose(sol.ys[0][-1], [0.0], atol=1e-9)
 
 
