@@ -30,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from ._constraints import multipliers
-from ._dynamics import accelerations, euler_lagrange_residual
+from ._dynamics import euler_lagrange_residual
+from ._motion import accelerations, multipliers
 from ._newton import default_tol, newton, polish
 from ._pytree import combine, is_tracer, partition
 from ._system import System
@@ -230,7 +230,8 @@ def normal_modes(
     """
     if method not in ("symmetric", "quadratic"):
         raise ValueError(f"normal_modes: method must be 'symmetric' or 'quadratic', got {method!r}")
-    M, Cv, K, T = dataclasses.astuple(linearize(L, q_eq, qdot_eq, t, constraints=constraints, forces=forces))
+    lin = linearize(L, q_eq, qdot_eq, t, constraints=constraints, forces=forces)
+    M, Cv, K, T = lin.M, lin.C, lin.K, lin.basis
     if method == "quadratic":
         return _quadratic_modes(M, Cv, K, T)
     if not is_tracer(M, Cv, K):

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import accelerations
+from ._motion import accelerations
 from ._project import project
 
 
