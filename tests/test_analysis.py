@@ -182,6 +182,11 @@ def test_conical_pendulum_against_sympy_linearizer():
     A_sympy, _, _ = LM.linearize(q_ind=[th, ph], qd_ind=[th.diff(tt), ph.diff(tt)], A_and_B=True, op_point=op)
     np.testing.assert_allclose(A, np.array(A_sympy, dtype=float), rtol=1e-12, atol=1e-12)
 
+    # the steady motion itself from a guess: Newton with the pseudo-inverse leaves the cyclic φ where it is
+    eq = jl.equilibria(L, jnp.array([0.4, 0.3]), v_eq)
+    assert bool(eq.converged)
+    np.testing.assert_allclose(eq.q, [th0, 0.3], rtol=1e-13)
+
     with pytest.raises(ValueError, match="method='quadratic'"):
         jl.normal_modes(L, q_eq, v_eq)
     w, V = jl.normal_modes(L, q_eq, v_eq, method="quadratic")
