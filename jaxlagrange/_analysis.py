@@ -42,9 +42,10 @@ from ._system import System
 class Linearization:
     """``M δs̈ + C δṡ + K δs = 0`` about a reference state, in coordinates ``δq = basis @ δs``.
 
-    Unpacks as ``M, C, K = jl.linearize(...)``; ``basis`` is the identity ``(n, n)`` without constraints and an
-    orthonormal ``(n, n − m)`` basis of the constraint surface's tangent space with them. ``M``, ``C``, ``K`` are
-    ``(d, d)`` with ``d`` the number of degrees of freedom. A pytree (``jit``/``vmap`` return it).
+    Unpacks (and indexes) as ``M, C, K = jl.linearize(...)``; ``basis`` is the identity ``(n, n)`` without
+    constraints and an orthonormal ``(n, n − m)`` basis of the constraint surface's tangent space with them.
+    ``M``, ``C``, ``K`` are ``(d, d)`` with ``d`` the number of degrees of freedom. A pytree (``jit``/``vmap``
+    return it).
     """
 
     M: jax.Array
@@ -52,8 +53,15 @@ class Linearization:
     K: jax.Array
     basis: jax.Array
 
+    # a 3-tuple to the contract's ``M, C, K = jl.linearize(...)`` (unpacking, indexing, len); basis by name
     def __iter__(self):
         return iter((self.M, self.C, self.K))
+
+    def __getitem__(self, i):
+        return (self.M, self.C, self.K)[i]
+
+    def __len__(self) -> int:
+        return 3
 
 
 class Modes(NamedTuple):
@@ -79,8 +87,14 @@ class Equilibria(NamedTuple):
     steps: jax.Array
 
 
-def _own_constraints(L, constraints):
-    return L.constraints if constraints is None and isinstance(L, System) else constraints
+def _own_constraints(name: str, L, constraints):
+    """The holonomic constraints to use: the argument, else a System's own. Velocity constraints are refused:
+    their multipliers would enter the linearization too, which is not written here."""
+    if isinstance(L, System):
+        if L.velocity_constraints is not None:
+            raise ValueError(f"{name}: systems with velocity (nonholonomic) constraints are not supported")
+        return L.constraints if constraints is None else constraints
+    return constraints
 
 
 def _state(name: str, q, qdot):
@@ -149,7 +163,7 @@ def linearize(
     state must be at rest on the surface (``qdot_eq = 0``).
     """
     q, qdot = _state("linearize", q_eq, qdot_eq)
-    C = _own_constraints(L, constraints)
+    C = _own_constraints("linearize", L, constraints)
     if isinstance(L, System) and forces is None:
         forces = L.forces
     if C is not None and not is_tracer(qdot) and np.any(np.asarray(qdot) != 0):
@@ -290,7 +304,7 @@ def equilibria(
         ) from None
     if not is_tracer(q_guess, qdot) and not (np.all(np.isfinite(q_guess)) and np.all(np.isfinite(qdot))):
         raise ValueError("equilibria: q_guess and qdot_eq must be finite")
-    C = _own_constraints(L, constraints)
+    C = _own_constraints("equilibria", L, constraints)
     if isinstance(L, System) and forces is None:
         forces = L.forces
     data, static = partition((L, C, forces))

@@ -31,7 +31,9 @@ def double_pendulum_omega2(m1, m2, l1, l2, g):
 def test_double_pendulum_frequencies_closed_form():
     # equal masses and lengths: ω² = (g/l)(2 ∓ √2), modes θ₂/θ₁ = ±√2
     dp = systems.catalog()["double_pendulum"]()
-    M, C, K = jl.linearize(dp, jnp.zeros(2))
+    lin = jl.linearize(dp, jnp.zeros(2))
+    M, C, K = lin
+    assert len(lin) == 3 and lin[2] is K
     np.testing.assert_allclose(M, [[2.0, 1.0], [1.0, 1.0]], rtol=1e-15)
     np.testing.assert_allclose(K, np.diag([2 * G, G]), rtol=1e-15)
     np.testing.assert_array_equal(C, 0.0)
