@@ -273,3 +273,17 @@ def test_power_balance_for_quadratic_dissipation():
     qdd = a(q, v, 0.0)
     dEdt = jax.vmap(lambda q_, v_, a_: jax.jvp(lambda x, y: E(x, y, 0.0), (q_, v_), (v_, a_))[1])(q, v, qdd)
     np.testing.assert_allclose(dEdt, jax.vmap(lambda q_, v_: -2 * F(q_, v_, 0.0))(q, v), rtol=1e-12, atol=1e-14)
+
+
+def test_outputs_keep_the_input_dtype():
+    # float32 in, float32 out (the library never switches precision), with the float32 closed-form frequencies
+    dp = systems.catalog()["double_pendulum"]()
+    q = jnp.zeros(2, jnp.float32)
+    lin = jl.linearize(dp, q)
+    assert {x.dtype for x in (lin.M, lin.C, lin.K, lin.basis)} == {jnp.dtype(jnp.float32)}
+    w, V = jl.normal_modes(dp, q)
+    assert w.dtype == V.dtype == jnp.float32
+    np.testing.assert_allclose(w**2, G * (2 + np.array([-1, 1]) * np.sqrt(2)), rtol=1e-6)
+    v = jnp.ones(2, jnp.float32)
+    assert jl.rayleigh(lambda q, v, t: 0.5 * v @ v)(q, v, 0.0).dtype == jnp.float32
+    assert all(x.dtype == jnp.float32 for x in jl.vector_field(dp)(0.0, (q, v), None))

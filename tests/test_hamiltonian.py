@@ -130,3 +130,12 @@ def test_bad_inputs_and_constrained_systems():
         jl.hamiltonian(dp)(jnp.zeros(2), jnp.zeros(3), 0.0)
     with pytest.raises(ValueError, match="constraints"):
         jl.hamilton_equations(systems.catalog()["plane_pendulum_cartesian"]())
+
+
+def test_float32_in_float32_out():
+    # the Newton tolerance follows the dtype (√eps of float32), and the result keeps it
+    L = relativistic(1.0, 1.0, 0.5)
+    q, p = jnp.array([0.1, 0.2], jnp.float32), jnp.array([3.0, -1.0], jnp.float32)
+    v = jl.velocities(L)(q, p, 0.0)
+    assert v.dtype == jnp.float32 and jl.hamiltonian(L)(q, p, 0.0).dtype == jnp.float32
+    np.testing.assert_allclose(v, p / jnp.sqrt(p @ p + 1.0), rtol=1e-6)
