@@ -45,40 +45,41 @@ def newton(F: Callable, direction: Callable, x0, *, tol: float, max_steps: int):
     x0 = lax.stop_gradient(x0)
 
     def line_search(x, r, delta):
+        """``(α, F(x + α δ))`` for the first ``α = 1, ½, ¼, …`` at which ``‖F‖`` is finite and decreases. One
+        loop with one evaluation of ``F`` in it (``F`` is traced once here: its trace is most of the compile time)."""
         r_norm = _norm(r)
 
         def cond(c):
-            alpha, k, ok = c
+            _, _, k, ok = c
             return (~ok) & (k < _HALVINGS)
 
         def body(c):
-            alpha, k, _ = c
+            alpha, _, k, _ = c
             alpha = 0.5 * alpha
-            rn = _norm(F(x + alpha * delta))
-            return alpha, k + 1, jnp.isfinite(rn) & (rn <= (1.0 - 1e-4 * alpha) * r_norm)
+            r_try = F(x + alpha * delta)
+            rn = _norm(r_try)
+            return alpha, r_try, k + 1, jnp.isfinite(rn) & (rn <= (1.0 - 1e-4 * alpha) * r_norm)
 
-        rn = _norm(F(x + delta))
-        ok = jnp.isfinite(rn) & (rn <= (1.0 - 1e-4) * r_norm)
-        alpha, _, _ = lax.while_loop(cond, body, (jnp.ones((), x.dtype), 0, ok))
-        return alpha
+        alpha, r_new, _, _ = lax.while_loop(cond, body, (jnp.full((), 2.0, x.dtype), r, 0, jnp.zeros((), bool)))
+        return alpha, r_new
 
     def cond(c):
-        _, k, done = c
+        _, _, k, done = c
         return (~done) & (k < max_steps)
 
     def body(c):
-        x, k, _ = c
-        r = F(x)
+        x, r, k, _ = c
         delta = direction(x, r)
+        alpha, r_new = line_search(x, r, delta)
         # a residual that is already zero needs no step (the line search could not decrease it)
-        alpha = jnp.where(_norm(r) == 0, 0.0, line_search(x, r, delta))
-        x_new = x + alpha * delta
+        zero = _norm(r) == 0
+        x_new = jnp.where(zero, x, x + alpha * delta)
         # judged on the full Newton step, which is small only near a root (at a spurious minimum of ‖F‖ with a
         # singular Jacobian it is large, even where the line search leaves x in place)
-        done = (_norm(delta) <= tol * (1.0 + _norm(x_new))) | (_norm(r) == 0)
-        return x_new, k + 1, done & jnp.all(jnp.isfinite(x_new))
+        done = (_norm(delta) <= tol * (1.0 + _norm(x_new))) | zero
+        return x_new, jnp.where(zero, r, r_new), k + 1, done & jnp.all(jnp.isfinite(x_new))
 
-    x, steps, converged = lax.while_loop(cond, body, (x0, 0, jnp.zeros((), bool)))
+    x, _, steps, converged = lax.while_loop(cond, body, (x0, F(x0), 0, jnp.zeros((), bool)))
     return x, converged, steps
 
 
