@@ -12,6 +12,11 @@ whole derivative is straight-line elementwise code that XLA fuses into one loop 
 
 Primitives without an entrywise rule here (``scan``, ``custom_jvp_call``, ``gather``, …) are evaluated as they are,
 on arrays stacked from the entries, so ``g`` always computes what ``f`` computes.
+
+With ``fast_math=True`` the float64 ``sin`` and ``cos`` of traced entries are evaluated by ``_fastmath.sincos_raw``
+(plain polynomial code that XLA vectorizes, where its own float64 ``sin``/``cos`` are scalar library calls), and a
+``sin`` and a ``cos`` of one entry share one ``sincos_raw``. Those give NaN for ``|x| > _fastmath.FAST_RANGE``, so
+the caller must check its results and redo them with ``fast_math=False`` where they are not finite.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from ._fastmath import sincos_raw
+
 # fmt: off
 _ELEMENTWISE = frozenset((
     "abs", "acos", "acosh", "add", "add_any", "and", "asin", "asinh", "atan", "atan2", "atanh", "cbrt", "ceil",
@@ -37,6 +44,7 @@ _ELEMENTWISE = frozenset((
 ))
 # fmt: on
 _CALLS = frozenset({"jit", "pjit", "closed_call", "core_call"})
+_FAST_PAIR = {"sin": 0, "cos": 1}  # the primitives fast_math evaluates, as the index into sincos_raw's pair
 
 
 def _obj(shape) -> np.ndarray:
@@ -197,7 +205,18 @@ def _structural(name, invals, params):
     return None
 
 
-def _eval(jaxpr, consts, args):
+def _fast_trig(pairs: dict, index: int, x):
+    """``sincos_raw(x)[index]``, with one ``sincos_raw`` per entry object in ``pairs`` (``id(x) -> (x, pair)``)."""
+    if not isinstance(x, jax.core.Tracer):
+        return (lax.sin, lax.cos)[index](x)  # a constant: exact, and XLA folds it
+    hit = pairs.get(id(x))
+    if hit is None:
+        hit = pairs[id(x)] = (x, sincos_raw(x))  # holding x keeps its id from being reused during the evaluation
+    return hit[1][index]
+
+
+def _eval(jaxpr, consts, args, pairs=None):
+    """Evaluate ``jaxpr`` on object arrays of entries; ``pairs`` (a dict) turns on ``fast_math`` for sin and cos."""
     env = {}
 
     def read(v):
@@ -213,11 +232,18 @@ def _eval(jaxpr, consts, args):
         invals = [read(v) for v in eqn.invars]
         name = eqn.primitive.name
         outs = None
-        if name in _ELEMENTWISE:
+        if (
+            pairs is not None
+            and name in _FAST_PAIR
+            and eqn.invars[0].aval.dtype == np.float64
+            and eqn.params.get("accuracy") is None
+        ):
+            outs = [_map(functools.partial(_fast_trig, pairs, _FAST_PAIR[name]), *invals)]
+        elif name in _ELEMENTWISE:
             outs = [_map(functools.partial(eqn.primitive.bind, **eqn.params), *invals)]
         elif name in _CALLS and "jaxpr" in eqn.params:
             closed = eqn.params["jaxpr"]
-            outs = _eval(closed.jaxpr, closed.consts, invals)
+            outs = _eval(closed.jaxpr, closed.consts, invals, pairs)
         else:
             outs = _structural(name, invals, eqn.params)
         if outs is None:
@@ -232,19 +258,28 @@ def _eval(jaxpr, consts, args):
     return [read(v) for v in jaxpr.outvars]
 
 
-def scalarize(f: Callable, *args) -> Callable:
+def scalarize(f: Callable, *args, fast_math: bool = False) -> Callable:
     """``g`` with ``g(*entries) == f(*args)`` entry by entry, traced at the shapes and dtypes of ``args``.
 
     Each argument of ``g`` is a nested list (or object array) of scalars with the shape of the matching argument
     of ``f``; ``g`` returns the outputs of ``f`` the same way (a list of object arrays, one per output leaf).
     Values that ``f`` closes over (parameters, even when they are tracers of an outer ``jit``) are taken as they
     were at tracing time.
+
+    ``fast_math=True`` evaluates the float64 ``sin``/``cos`` of traced entries by ``_fastmath.sincos_raw``: within
+    1 ulp, the same derivatives of every order, one polynomial pair for a ``sin`` and a ``cos`` of one entry, and
+    NaN where ``|x| > _fastmath.FAST_RANGE`` (or ``x`` is NaN or ±inf), for the caller to redo without it.
     """
     closed = jax.make_jaxpr(f)(*args)
 
     shapes = [np.shape(a) for a in args]
 
     def g(*entries):
-        return _eval(closed.jaxpr, closed.consts, [_from_nested(e, s) for e, s in zip(entries, shapes)])
+        return _eval(
+            closed.jaxpr,
+            closed.consts,
+            [_from_nested(e, s) for e, s in zip(entries, shapes)],
+            {} if fast_math else None,
+        )
 
     return g

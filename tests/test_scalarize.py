@@ -1,6 +1,8 @@
 """``scalarize``: the entry-by-entry evaluation of a jaxpr computes what the function computes, values and
 derivatives, under ``jit`` and ``vmap``, for the primitives Lagrangians use (and by fallback for the others)."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -52,3 +54,19 @@ def test_scalarized_closes_over_traced_parameters():
     for k in (1.0, 3.0):
         p = {"k": jnp.asarray(k), "m": jnp.asarray([1.0, 2.0, 3.0])}
         np.testing.assert_allclose(float(via_entries(p, q)), float(L(p, q)), rtol=1e-15)
+
+
+def test_fast_math_evaluates_a_sin_cos_pair_once():
+    # fast_math replaces every float64 sin/cos of a traced entry by the polynomial pair (a custom_jvp function), one
+    # pair per entry: sin and cos of q0 share one, cos q1 has its own, and sin of the constant 2 stays exact
+    def f(q):
+        return jnp.sin(q[0]) * jnp.cos(q[0]) + jnp.cos(q[1]) + jnp.sin(2.0) * q[1]
+
+    q = jnp.asarray([0.3, -1.2])
+    for fast, pairs, trig in ((True, 2, 1), (False, 0, 4)):
+        g = scalarize(f, q, fast_math=fast)
+        h = functools.partial(lambda g, q: g([q[0], q[1]])[0][()], g)
+        names = [e.primitive.name for e in jax.make_jaxpr(h)(q).jaxpr.eqns]
+        assert names.count("custom_jvp_call") == pairs
+        assert names.count("sin") + names.count("cos") == trig
+        np.testing.assert_allclose(float(h(q)), float(f(q)), rtol=1e-15)
