@@ -1,4 +1,4 @@
-"""The routes the benchmarks compare: the engine, the same physics hand-written in JAX, SymPy, SciPy and diffrax.
+"""The routes the benchmarks compare: the engine, the same physics hand-written in JAX, numba, SymPy, SciPy, diffrax.
 
 Every route integrates the same initial conditions with classical RK4 (except SciPy's adaptive ``solve_ivp`` and
 diffrax's Tsit5, which are there for reference) and returns the final state, so the suite can check that the
@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxlagrange as jl
+from jaxlagrange import _fastmath
 
 G = 9.81
 
@@ -36,6 +37,21 @@ def double_pendulum_eom(q, qdot, t):
     den = 2 - c * c
     a1 = (-s * (w2**2 + w1**2 * c) - G * (2 * jnp.sin(th1) - c * jnp.sin(th2))) / den
     a2 = (s * (2 * w1**2 + w2**2 * c) + 2 * G * (jnp.sin(th1) * c - jnp.sin(th2))) / den
+    return jnp.stack([a1, a2])
+
+
+def double_pendulum_eom_fast(q, qdot, t):
+    """``double_pendulum_eom`` with the polynomial ``sincos`` of ``jaxlagrange._fastmath`` for ``jnp.sin``/``jnp.cos``.
+
+    The raw variant (NaN beyond ``|θ| = 10⁶``) is fine here: the benchmark's angles stay of order one.
+    """
+    th1, th2 = q[0], q[1]
+    w1, w2 = qdot[0], qdot[1]
+    s, c = _fastmath.sincos_raw(th1 - th2)
+    s1, s2 = _fastmath.sin_raw(th1), _fastmath.sin_raw(th2)
+    den = 2 - c * c
+    a1 = (-s * (w2**2 + w1**2 * c) - G * (2 * s1 - c * s2)) / den
+    a2 = (s * (2 * w1**2 + w2**2 * c) + 2 * G * (s1 * c - s2)) / den
     return jnp.stack([a1, a2])
 
 
@@ -129,6 +145,99 @@ def rk4_scan(eom, q, v, dt, steps, project=None):
 def hand_route(eom, dt: float, steps: int, project=None):
     """The hand-written EOM with the same RK4, ``vmap`` over the batch and ``jit``: ``(q0, v0) -> (q, v)``."""
     return jax.jit(jax.vmap(lambda q, v: rk4_scan(eom, q, v, jnp.asarray(dt, q.dtype), steps, project)))
+
+
+@functools.cache
+def hand_route_soa(eom, dt: float, steps: int):
+    """The same RK4 on a struct of arrays: the carry is one ``(B,)`` array per coordinate and ``eom`` acts on whole
+    batches (the closed forms here are elementwise), ``jit`` only: ``(q0, v0) -> (q, v)``.
+
+    Why this layout: under ``vmap(scan)`` the EOM's ``jnp.stack([a1, a2])`` becomes a ``concatenate`` inside the
+    loop's fusions, and XLA:CPU emits those fusions as scalar code; with one array per coordinate the slices of the
+    stack fold away and every fusion is vectorized (4 doubles a lane on AVX2). With XLA's scalar ``sin``/``cos`` that
+    changes little; with polynomial ones it is the difference between 1× and several ×.
+    """
+
+    def axpy(x, c, y):
+        return tuple(a + c * b for a, b in zip(x, y))
+
+    def run(q0, v0):
+        n = q0.shape[-1]
+        dt_ = jnp.asarray(dt, q0.dtype)
+        h = 0.5 * dt_
+
+        def acc(q, v, t):
+            a = eom(q, v, t)
+            return tuple(a[i] for i in range(n))
+
+        def body(carry, k):
+            q, v = carry
+            t = k * dt_
+            a1 = acc(q, v, t)
+            v2 = axpy(v, h, a1)
+            a2 = acc(axpy(q, h, v), v2, t + h)
+            v3 = axpy(v, h, a2)
+            a3 = acc(axpy(q, h, v2), v3, t + h)
+            v4 = axpy(v, dt_, a3)
+            a4 = acc(axpy(q, dt_, v3), v4, t + dt_)
+            q = tuple(x + (dt_ / 6) * (w + 2 * w2 + 2 * w3 + w4) for x, w, w2, w3, w4 in zip(q, v, v2, v3, v4))
+            v = tuple(w + (dt_ / 6) * (b1 + 2 * b2 + 2 * b3 + b4) for w, b1, b2, b3, b4 in zip(v, a1, a2, a3, a4))
+            return (q, v), None
+
+        split = lambda x: tuple(x[:, i] for i in range(n))  # noqa: E731
+        q, v = jax.lax.scan(body, (split(q0), split(v0)), jnp.arange(steps, dtype=q0.dtype))[0]
+        return jnp.stack(q, -1), jnp.stack(v, -1)
+
+    return jax.jit(run)
+
+
+@functools.cache
+def numba_double_pendulum(dt: float, steps: int):
+    """``double_pendulum_eom`` and the same RK4 as ``rk4_scan``, compiled by numba (``@njit(parallel=True)``, IEEE
+    arithmetic, libm ``sin``/``cos``) with ``prange`` over the batch: ``threads -> ((q0, v0) -> (q, v))``."""
+    import numba
+
+    @numba.njit(inline="always")
+    def acc(th1, th2, w1, w2):
+        c, s = np.cos(th1 - th2), np.sin(th1 - th2)
+        den = 2 - c * c
+        a1 = (-s * (w2**2 + w1**2 * c) - G * (2 * np.sin(th1) - c * np.sin(th2))) / den
+        a2 = (s * (2 * w1**2 + w2**2 * c) + 2 * G * (np.sin(th1) * c - np.sin(th2))) / den
+        return a1, a2
+
+    @numba.njit(parallel=True)
+    def integrate(q0, v0, dt, steps):
+        q, v = np.empty_like(q0), np.empty_like(v0)
+        h = 0.5 * dt
+        for b in numba.prange(q0.shape[0]):
+            x1, x2, w1, w2 = q0[b, 0], q0[b, 1], v0[b, 0], v0[b, 1]
+            for _ in range(steps):
+                a11, a12 = acc(x1, x2, w1, w2)
+                a21, a22 = acc(x1 + h * w1, x2 + h * w2, w1 + h * a11, w2 + h * a12)
+                a31, a32 = acc(x1 + h * (w1 + h * a11), x2 + h * (w2 + h * a12), w1 + h * a21, w2 + h * a22)
+                a41, a42 = acc(x1 + dt * (w1 + h * a21), x2 + dt * (w2 + h * a22), w1 + dt * a31, w2 + dt * a32)
+                x1 = x1 + (dt / 6) * (w1 + 2 * (w1 + h * a11) + 2 * (w1 + h * a21) + (w1 + dt * a31))
+                x2 = x2 + (dt / 6) * (w2 + 2 * (w2 + h * a12) + 2 * (w2 + h * a22) + (w2 + dt * a32))
+                w1 = w1 + (dt / 6) * (a11 + 2 * a21 + 2 * a31 + a41)
+                w2 = w2 + (dt / 6) * (a12 + 2 * a22 + 2 * a32 + a42)
+            q[b, 0], q[b, 1], v[b, 0], v[b, 1] = x1, x2, w1, w2
+        return q, v
+
+    def route(threads: int):
+        def run(q0, v0):
+            numba.set_num_threads(threads)
+            return integrate(np.asarray(q0), np.asarray(v0), dt, steps)
+
+        return run
+
+    return route
+
+
+def numba_threads() -> int:
+    """The number of threads numba's all-cores route uses (numba's default: one per core)."""
+    import numba
+
+    return numba.config.NUMBA_NUM_THREADS
 
 
 def engine_route(L, dt: float, steps: int, **options):

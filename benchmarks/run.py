@@ -1,5 +1,6 @@
-"""Run the speed suite: the engine against hand-written JAX, SymPy, SciPy and diffrax; scaling with the number of
-coordinates; compile time; reverse mode; float32. Prints one table and writes ``benchmarks/RESULTS.md``.
+"""Run the speed suite: the engine against hand-written JAX (with XLA's and with polynomial sin/cos), numba on one and
+on all cores, SymPy, SciPy and diffrax; scaling with the number of coordinates; compile time; reverse mode; float32.
+Prints one table and writes ``benchmarks/RESULTS.md``.
 
     python benchmarks/run.py            # the full suite (about 5 minutes on 2 cores)
     python benchmarks/run.py --quick    # smaller batches and fewer steps (about 2 minutes)
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import importlib.util
 import json
 import math
 import os
@@ -163,11 +165,22 @@ def main():
     eng = R.engine_route(R.double_pendulum_lagrangian, DT, S)
     eng_nc = R.engine_route(R.double_pendulum_lagrangian, DT, S, check=False)
     dfx = R.diffrax_route(R.double_pendulum_eom, DT, S)
+    fns = {"hand": hand, "engine": eng, "engine_nc": eng_nc, "diffrax": dfx}
+    # the lever of issue 13: the same hand-written loop with polynomial sin/cos, in the vmap(scan) layout and on a
+    # struct of arrays (the layout whose fusions XLA:CPU vectorizes)
+    fns["hand_fast"] = R.hand_route(R.double_pendulum_eom_fast, DT, S)
+    fns["soa"] = R.hand_route_soa(R.double_pendulum_eom, DT, S)
+    fns["soa_fast"] = R.hand_route_soa(R.double_pendulum_eom_fast, DT, S)
+    has_numba = importlib.util.find_spec("numba") is not None
+    if has_numba:
+        nb, threads = R.numba_double_pendulum(DT, S), R.numba_threads()
+        fns["numba1"], fns["numbaN"] = nb(1), nb(threads)
     ref = hand(q0, v0)
-    for name, f, tol in (("engine", eng, 1e-9), ("diffrax", dfx, 1e-8)):
-        err = float(jnp.max(jnp.abs(f(q0, v0)[0] - ref[0])))
+    for name, f in fns.items():
+        err = float(np.max(np.abs(np.asarray(f(q0, v0)[0]) - np.asarray(ref[0]))))
+        tol = 1e-8 if name == "diffrax" else 1e-9
         assert err < tol, f"{name} disagrees with the hand-written EOM by {err:.2e}"
-    res = side_by_side({"hand": hand, "engine": eng, "engine_nc": eng_nc, "diffrax": dfx}, (q0, v0), reps)
+    res = side_by_side(fns, (q0, v0), reps)
     t_hand = res["hand"]["time"]
     table.add(sec, "hand-written EOM, same RK4 (lax.scan + vmap)", msteps(B, S, t_hand), "1.00")
     table.add(
@@ -182,6 +195,53 @@ def main():
         msteps(B, S, res["diffrax"]["time"]),
         f"{res['diffrax']['ratio']:.2f}",
         "7 stages a step",
+    )
+    table.add(
+        sec,
+        "hand-written EOM, polynomial sincos (_fastmath), same layout",
+        msteps(B, S, res["hand_fast"]["time"]),
+        f"{res['hand_fast']['ratio']:.2f}",
+        "vmap(scan): the stack in the EOM is a concatenate, whose fusions XLA:CPU does not vectorize",
+    )
+    table.add(
+        sec,
+        "hand-written EOM, struct of arrays (one (B,) array per coordinate)",
+        msteps(B, S, res["soa"]["time"]),
+        f"{res['soa']['ratio']:.2f}",
+        "jnp.sin/jnp.cos",
+    )
+    table.add(
+        sec,
+        "  … with polynomial sincos (_fastmath)",
+        msteps(B, S, res["soa_fast"]["time"]),
+        f"{res['soa_fast']['ratio']:.2f}",
+        f"{res['soa']['time'] / res['soa_fast']['time']:.1f}× the same loop with jnp.sin/jnp.cos",
+    )
+    if has_numba:
+        table.add(
+            sec,
+            "numba @njit(parallel=True), prange, 1 thread",
+            msteps(B, S, res["numba1"]["time"]),
+            f"{res['numba1']['ratio']:.2f}",
+        )
+        r_nb = res["engine"]["time"] / res["numbaN"]["time"]
+        table.add(
+            sec,
+            f"numba, all cores ({threads} threads)",
+            msteps(B, S, res["numbaN"]["time"]),
+            f"{res['numbaN']['ratio']:.2f}",
+            f"engine / this {r_nb:.2f}; polynomial struct-of-arrays JAX / this "
+            f"{res['soa_fast']['time'] / res['numbaN']['time']:.2f}",
+        )
+        targets.append(("13a. engine / numba all cores ≤ 0.5", r_nb <= 0.5, f"{r_nb:.2f}"))
+    else:
+        table.add(sec, "numba routes", "skipped", "", "numba is not installed (pip install numba)")
+    targets.append(
+        (
+            "13b. engine / hand-written JAX (jnp.sin/cos) ≤ 0.3",
+            res["engine"]["ratio"] <= 0.3,
+            f"{res['engine']['ratio']:.2f}",
+        )
     )
     targets.append(
         (
