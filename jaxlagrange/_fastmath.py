@@ -29,7 +29,7 @@ Two variants, for two callers:
 - ``sincos_raw``/``sin_raw``/``cos_raw`` give NaN for ``|x| > FAST_RANGE``, NaN and ±inf. They are for the
   integration loop: one ``any(isnan(state))`` per step over the whole batch tells that some element needs the exact
   path, and that step alone is redone with ``jnp.sin``/``jnp.cos`` under ``lax.cond``, so that the common case never
-  computes both paths (a ``where`` under ``vmap`` would).
+  computes both paths (a ``where`` under ``vmap`` would). ``with_fallback(fast_step, exact_step)`` is that check.
 - ``sincos``/``sin``/``cos`` are drop-in replacements for ``jnp.sin``/``jnp.cos``: the fast path on
   ``|x| ≤ FAST_RANGE``, ``jnp.sin``/``jnp.cos`` elsewhere (NaN, ±inf and −0.0 behave as there). The exact path runs
   under a ``lax.cond`` on the whole argument array, so it costs nothing when no entry needs it. Under ``vmap`` of
@@ -41,6 +41,8 @@ Other dtypes than float64 go to ``jnp.sin``/``jnp.cos`` (XLA's float32 trigonome
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -181,3 +183,21 @@ def sin_raw(x: jax.Array) -> jax.Array:
 def cos_raw(x: jax.Array) -> jax.Array:
     """``cos x`` as ``sincos_raw(x)[1]``: NaN for ``|x| > FAST_RANGE``, NaN and ±inf. ``x`` any shape."""
     return sincos_raw(x)[1]
+
+
+def with_fallback(fast: Callable, exact: Callable) -> Callable:
+    """``step(*args)``: ``fast(*args)`` where all its floating-point outputs are finite, else ``exact(*args)``.
+
+    For a step over the whole batch, with ``fast`` built on the raw variant (NaN beyond ``FAST_RANGE``) and
+    ``exact`` on ``jnp.sin``/``jnp.cos``: the check is one reduction over the batch, and ``exact`` runs, under
+    ``lax.cond``, only in the steps that need it. A NaN hidden by a comparison (``where(sin x > 0, …)``) is not
+    seen. Under ``vmap`` of a per-element step the condition is batched and both run on every step.
+    """
+
+    def step(*args):
+        out = fast(*args)
+        leaves = [x for x in jax.tree_util.tree_leaves(out) if jnp.issubdtype(jnp.result_type(x), jnp.inexact)]
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else True
+        return lax.cond(finite, lambda: out, lambda: exact(*args))
+
+    return step

@@ -130,6 +130,23 @@ def test_other_dtypes_use_jnp():
         np.testing.assert_array_equal(y, ref(x))
 
 
+def test_fallback_redoes_the_step_exactly_where_the_fast_path_is_nan():
+    # one RK-like update x + h sin x of a batch: with every |x| ≤ B the fast step's result, bit for bit; with one
+    # entry beyond B the exact (jnp.sin) step's result for the whole batch, bit for bit, and finite
+    fast = lambda x: x + 0.1 * fm.sin_raw(x)
+    exact = lambda x: x + 0.1 * jnp.sin(x)
+    plain = fm.with_fallback(fast, exact)
+    step = jax.jit(plain)
+    x = np.random.default_rng(6).uniform(-10, 10, 1000)
+    np.testing.assert_array_equal(step(x), jax.jit(fast)(x))
+    x[17] = 3 * B
+    got = step(x)
+    np.testing.assert_array_equal(got, jax.jit(exact)(x))
+    assert np.all(np.isfinite(got))
+    # the exact branch sits under a cond, so the common case does not run it
+    assert "cond" in {e.primitive.name for e in jax.make_jaxpr(plain)(x).jaxpr.eqns}
+
+
 # --- scalarize(..., fast_math=True): the engine's route through L ----------------------------------------------
 
 
