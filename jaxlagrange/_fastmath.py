@@ -1,9 +1,13 @@
 """Fast float64 ``sin``/``cos`` in plain ``jnp``: range reduction by π/2 and the fdlibm kernel polynomials.
 
-Why our own: XLA:CPU's float64 ``sin`` and ``cos`` are scalar library calls of about 10–17 ns each (a 4·10⁶ array,
-jax 0.10.2), and they dominate the engine's hot loop: the double pendulum's RK4 loop runs at about 4 M steps/s with
-them and about 100 M steps/s with the trigonometry replaced by plain polynomials. The functions here are straight-line
-elementwise ``jnp`` code that XLA vectorizes and fuses with the rest of the loop; see ``benchmarks/`` for the figures.
+Why our own: XLA:CPU's float64 ``sin`` and ``cos`` cost about 10–17 ns each (they stay calls of the ``llvm.sin``/
+``llvm.cos`` intrinsics, not inline polynomials like its ``exp``), and they dominate the engine's hot loop. The
+functions here are straight-line elementwise ``jnp`` code that XLA fuses and vectorizes with the rest of the loop:
+about 3 ns for a ``sincos`` pair on a 4·10⁶ array. A hand-written double-pendulum RK4 loop (batch 4096, a struct
+of arrays) runs at 20–25 M steps/s with them against about 5 with ``jnp.sin``/``jnp.cos`` (11.9 against 2.3 on the
+same machine under a load of 7; ``benchmarks/run.py``). They pay only where XLA vectorizes the loop: a fusion
+that holds a ``concatenate`` (a ``jnp.stack`` inside the step) is emitted as scalar code, where the polynomials cost
+more than the library call (the engine's loop with ``fast_math`` as it stands: 1.8 against 2.8 M steps/s).
 
 The method (fdlibm's ``__ieee754_rem_pio2`` medium case and ``__kernel_sin``/``__kernel_cos``, Sun Microsystems 1993,
 in the FreeBSD msun form), for ``a = |x|``:
@@ -37,7 +41,8 @@ Two variants, for two callers:
 
 Both are ``jax.custom_jvp`` functions with ``d sin = cos dx``, ``d cos = −sin dx`` evaluated by the same pair, so
 derivatives of every order are exact to rounding and a ``sin``/``cos`` pair of one argument is evaluated once.
-Other dtypes than float64 go to ``jnp.sin``/``jnp.cos`` (XLA's float32 trigonometry is vectorized already).
+Other dtypes than float64 go to ``jnp.sin``/``jnp.cos``: the split of π/2 and the polynomials are float64 ones.
+(XLA:CPU's float32 ``sin`` is a library call too, about half the cost of float64's; a float32 variant would pay.)
 """
 
 from __future__ import annotations
