@@ -16,9 +16,9 @@ in the FreeBSD msun form), for ``a = |x|``:
   (π/2 to 1·10⁻³⁷). ``P1`` and ``P2`` carry 33 significant bits, so ``k·P1`` and ``k·P2`` are exact while
   ``k < 2²⁰``, and the rounding of ``(a − k P1) − k P2`` is recovered exactly, so that ``r`` is a double-double
   ``y₀ + y₁`` good to about ``k · 10⁻³⁷``. Near a multiple of π/2, where ``sin`` or ``cos`` is as small as
-  6·10⁻¹⁹ (at x = 45.55…), that still leaves the result within 1 ulp for every ``k < 2²⁰``: the tests check the
-  nearest doubles to all those multiples. A fourth part (fdlibm's third iteration) would make them exact, at 8 %
-  more time in the double pendulum's loop.
+  6·10⁻¹⁹ (at x = 45.55…), that still leaves the result within 1 ulp of NumPy at the nearest doubles to every
+  multiple (and their neighbours) with ``k < 2²⁰``, measured once; the tests repeat it up to ``FAST_RANGE``. A
+  fourth part (fdlibm's third iteration) would make them exact, at 8 % more time in the double pendulum's loop.
 - on ``|r| ≤ π/4``: ``sin r ≈ r + r³ (S1 + r² S2 + … + r¹⁰ S6)`` (degree 13) and
   ``cos r ≈ 1 − r²/2 + r⁴ (C1 + … + r¹⁰ C6)`` (degree 14), both with the tail ``y₁`` folded in;
 - the quadrant ``k mod 4`` swaps and negates the pair, and ``sin x = sign(x) sin a``; below ``|x| = 2⁻²⁶``,
