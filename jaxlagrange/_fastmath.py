@@ -18,7 +18,7 @@ in the FreeBSD msun form), for ``a = |x|``:
   ``y₀ + y₁`` good to about ``k · 10⁻³⁷``. Near a multiple of π/2, where ``sin`` or ``cos`` is as small as
   6·10⁻¹⁹ (at x = 45.55…), that still leaves the result within 1 ulp of NumPy at the nearest doubles to every
   multiple (and their neighbours) with ``k < 2²⁰``, measured once; the tests repeat it up to ``FAST_RANGE``. A
-  fourth part (fdlibm's third iteration) would make them exact, at 8 % more time in the double pendulum's loop.
+  fourth part (fdlibm's third iteration) would cut that error to k · 10⁻⁴⁸, at 8 % more time in the loop.
 - on ``|r| ≤ π/4``: ``sin r ≈ r + r³ (S1 + r² S2 + … + r¹⁰ S6)`` (degree 13) and
   ``cos r ≈ 1 − r²/2 + r⁴ (C1 + … + r¹⁰ C6)`` (degree 14), both with the tail ``y₁`` folded in;
 - the quadrant ``k mod 4`` swaps and negates the pair, and ``sin x = sign(x) sin a``; below ``|x| = 2⁻²⁶``,
