@@ -106,6 +106,9 @@ def _kernels(y0, y1):
     return s, c
 
 
+# jit: traced once per shape, so that the many calls of nested jvps (each rule calls the pair again) stage one
+# call each instead of the whole polynomial; XLA inlines the calls, at no cost in the compiled loop
+@jax.jit
 def _fast_pair(x):
     """The fast path: ``(sin x, cos x)`` for ``|x| ≤ FAST_RANGE``; meaningless beyond, NaN for NaN and ±inf."""
     a = jnp.abs(x)
@@ -134,6 +137,11 @@ def sincos_raw(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     x = jnp.asarray(x)
     if not _is_fast(x):
         return jnp.sin(x), jnp.cos(x)
+    return _raw_pair(x)
+
+
+@jax.jit
+def _raw_pair(x):
     s, c = _fast_pair(x)
     inside = jnp.abs(x) <= FAST_RANGE  # False for NaN
     return jnp.where(inside, s, jnp.nan), jnp.where(inside, c, jnp.nan)
