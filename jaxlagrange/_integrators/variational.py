@@ -15,9 +15,25 @@ from .._problem import as_time
 from .base import AbstractIntegrator
 
 
+def _triple_jump(p: int) -> tuple[float, ...]:
+    """Step fractions of Yoshida's triple-jump composition raising a symmetric method of order ``p`` to ``p + 2``:
+    ``γ₁ = γ₃ = 1/(2 − 2^{1/(p+1)})``, ``γ₂ = 1 − 2γ₁`` (the middle step runs backward in time)."""
+    g = 1.0 / (2.0 - 2.0 ** (1.0 / (p + 1)))
+    return (g, 1.0 - 2.0 * g, g)
+
+
+def composition(order: int) -> tuple[float, ...]:
+    """The fractions of ``dt`` of the midpoint substeps of one step of the given even ``order`` (2, 4, 6):
+    the triple jump applied recursively, so 1, 3 and 9 substeps. Each composed map is symmetric and symplectic."""
+    fractions = (1.0,)
+    for p in range(2, order, 2):
+        fractions = tuple(f * g for g in _triple_jump(p) for f in fractions)
+    return fractions
+
+
 @dataclasses.dataclass(frozen=True)
 class Variational(AbstractIntegrator):
-    """Second-order symplectic integrator from the midpoint discrete Lagrangian
+    """Symplectic integrator of order 2, 4 or 6 from the midpoint discrete Lagrangian
 
     ``L_d(q_k, q_{k+1}) = h L((q_k + q_{k+1})/2, (q_{k+1} − q_k)/h, t_k + h/2)``.
 
@@ -36,14 +52,22 @@ class Variational(AbstractIntegrator):
     ``F_d^± = (h/2) Q(q_{k+½}, (q_{k+1} − q_k)/h, t_k + h/2)`` added to ``D₁L_d`` and ``D₂L_d``; the map is then
     no longer symplectic, as the physics demands. Velocity (nonholonomic) constraints are not supported here.
 
+    ``order=4`` and ``order=6`` compose the midpoint step symmetrically (Yoshida's triple jump, recursively: 3 and
+    9 substeps of ``γᵢ dt``, ``Σγᵢ = 1``). Constraints compose too: every substep is a constrained (RATTLE-type)
+    step that lands on ``C = 0``. The order-4 and order-6 steps cost 3× and 9× the midpoint step.
+
     A step is flagged (``ok = False``) when the last Newton correction is still above ``√ε`` relative to the
     step's displacement scale ``|q| + h|q̇|`` (the iteration did not converge: ``dt`` too large for the system's
     time scales, or a mass matrix turning singular), or when the new state is off ``C = 0``.
     """
 
+    order: int = 2
     newton_iters: int = 4
     legendre_iters: int = 2
-    order = 2
+
+    def __post_init__(self):
+        if self.order not in (2, 4, 6):
+            raise ValueError(f"Variational(order=...) must be 2, 4 or 6, got {self.order!r}")
 
     def init(self, problem, q, qdot, t):
         return (q, qdot, _momenta(problem, q, qdot, t))
@@ -52,6 +76,15 @@ class Variational(AbstractIntegrator):
         return state[0], state[1]
 
     def step(self, problem, state, t, dt):
+        t = as_time(t, state[0])
+        ok = jnp.ones((), bool)
+        for gamma in composition(self.order):
+            state, ok_k = self._midpoint(problem, state, t, gamma * dt)
+            t = t + gamma * dt
+            ok = ok & ok_k
+        return state, ok
+
+    def _midpoint(self, problem, state, t, dt):
         L, C = problem.lagrangian, problem.constraints
         q, v, p = state
         t = as_time(t, q)
