@@ -202,7 +202,7 @@ def check_state(problem: Problem, q, qdot, t, *, surface: bool = True) -> None:
     are independent, and (with ``surface``) the states lie on the constraint surface. Skipped where traced."""
     if is_tracer(q, qdot, t):
         return
-    data, static = partition(problem)
+    data, static = partition(problem.replace(fast_math=False))
     res = _initial_quantities(data, q, qdot, t, static=static)
     if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
         return

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from ._dynamics import el_terms, mass
-from ._entries import constraint_entries, dot, el_entries
+from ._entries import constraint_entries, dot, el_entries, shaped_like
 from ._linalg import solve, solve_entries
 from ._problem import Problem, as_time
 
@@ -74,17 +74,16 @@ def constrained_accelerations(problem: Problem, q, qdot, t):
     """
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    n = q.shape[-1]
     if problem.route == "entries":
         M, f = el_entries(problem, q, qdot, t)
         _, A, _, b = constraint_entries(problem, q, qdot, t)
-        m = len(A)
+        n, m = len(M), len(A)
         a0, *Y = solve_entries(M, [f] + A, problem.solver)
         S = [[dot(A[a], Y[c]) for c in range(m)] for a in range(m)]
         r = [-(dot(A[a], a0) + b[a]) for a in range(m)]
         (lam,) = solve_entries(S, [r], problem.solver)
         qdd = [a0[i] + dot([Y[a][i] for a in range(m)], lam) for i in range(n)]
-        return jnp.stack(qdd), jnp.stack(lam)
+        return shaped_like(q, qdd), jnp.stack(lam)
     M, f = el_terms(problem, q, qdot, t)
     A, _, b = stacked_terms(problem, q, qdot, t)
     a0 = solve(M, f, problem.solver)
@@ -104,15 +103,15 @@ def project_state(problem: Problem, q, qdot, t, iters: int):
     """
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    n = q.shape[-1]
     if problem.route == "entries":
         M = el_entries(problem, q, qdot, t, mass_only=True)[0]
+        n = len(M)
 
         def correct(x, A, r):
             Y = solve_entries(M, A, problem.solver)
             S = [[dot(A[a], Y[c]) for c in range(len(A))] for a in range(len(A))]
             (mu,) = solve_entries(S, [r], problem.solver)
-            return jnp.stack([x[i] - dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
+            return shaped_like(x, [x[i] - dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
 
         if problem.constraints is not None:
             for _ in range(iters):
@@ -145,6 +144,7 @@ def on_surface(problem: Problem, q, t):
     """Whether ``C(q, t) = 0`` holds to ``constraint_tolerance`` (``True`` without holonomic constraints)."""
     if problem.constraints is None:
         return jnp.ones((), bool)
+    q = jnp.stack(q) if isinstance(q, tuple) else q
     c = jnp.asarray(problem.constraints(q, t), q.dtype)
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(q)))
     return jnp.max(jnp.abs(c)) <= constraint_tolerance(q.dtype) * scale

@@ -15,7 +15,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ._entries import el_entries
+from ._entries import el_entries, shaped_like
 from ._linalg import solve, solve_entries
 from ._problem import Problem, as_time, make_problem
 
@@ -68,7 +68,7 @@ def el_accelerations(problem: Problem, q, qdot, t):
     problem = problem.routed(q, qdot, t)
     if problem.route == "entries":
         M, f = el_entries(problem, q, qdot, t)
-        return jnp.stack(solve_entries(M, [f], problem.solver)[0])
+        return shaped_like(q, solve_entries(M, [f], problem.solver)[0])
     M, f = el_terms(problem, q, qdot, t)
     return solve(M, f, problem.solver)
 

@@ -7,7 +7,12 @@ elementwise computation that XLA fuses into a single loop over the batch. Forwar
 costs far more per primitive. ``_problem.Problem.routed`` decides when this route is used.
 
 Everything here works on lists of 0-d arrays: ``M`` is a nested list (``M[i][j]`` and ``M[j][i]`` are the same
-object), vectors are lists.
+object), vectors are lists. A state may come as ``(n,)`` arrays or as tuples of ``n`` scalars: the integrators
+carry a batch as one ``(B,)`` array per coordinate (``vmap`` of a function of tuples), because stacking the
+entries into ``(n,)`` arrays inside a step makes XLA:CPU build concatenations that it does not vectorize.
+
+With ``problem.fast_math`` the scalarized programs evaluate ``sin``/``cos`` by ``_fastmath`` polynomials (NaN
+outside their range: the caller redoes such a step exactly).
 """
 
 from __future__ import annotations
@@ -33,8 +38,22 @@ def dot(xs: list, ys: list):
 
 
 def split(x) -> list:
-    """The entries of a ``(n,)`` array as a list of scalars."""
+    """The entries of a ``(n,)`` array, or of a tuple of scalars, as a list of scalars."""
+    if isinstance(x, tuple):
+        return list(x)
     return [x[i] for i in range(x.shape[-1])]
+
+
+def shaped_like(x, entries: list):
+    """``entries`` in the form of ``x``: a tuple of scalars for a tuple, else one ``(n,)`` array."""
+    return tuple(entries) if isinstance(x, tuple) else jnp.stack(entries)
+
+
+def example(x):
+    """An ``(n,)`` stand-in for ``x`` (array or tuple of scalars), for tracing a function of ``(n,)`` arrays."""
+    if isinstance(x, tuple):
+        return jax.ShapeDtypeStruct((len(x),), jnp.result_type(x[0]))
+    return x
 
 
 def el_entries(problem: Problem, q, qdot, t, *, mass_only: bool = False):
@@ -44,10 +63,11 @@ def el_entries(problem: Problem, q, qdot, t, *, mass_only: bool = False):
     and ``f_i = ∂L/∂q_i − (∂p_i/∂q) q̇ − ∂p_i/∂t + Q_i`` takes one ``jvp`` along ``(q̇, 1)``. ``t`` has ``q``'s
     dtype. With ``mass_only``, ``f`` is ``None``.
     """
-    g = scalarize(problem.lagrangian, q, qdot, t)
+    g = scalarize(problem.lagrangian, example(q), example(qdot), t, fast_math=problem.fast_math)
     qs, vs = split(q), split(qdot)
     n = len(qs)
-    one = jnp.ones((), q.dtype)
+    dtype = jnp.result_type(qs[0])
+    one = jnp.ones((), dtype)
 
     def Ls(qs_, vs_, t_):
         return g(qs_, vs_, t_)[0][()]
@@ -67,7 +87,8 @@ def el_entries(problem: Problem, q, qdot, t, *, mass_only: bool = False):
     f = [Lq[i] - dp[i] for i in range(n)]
     Q = problem.forces
     if Q is not None:
-        Qs = scalarize(lambda a, b, c: jnp.asarray(Q(a, b, c), dtype=q.dtype), q, qdot, t)(qs, vs, t)[0]
+        Qf = lambda a, b, c: jnp.asarray(Q(a, b, c), dtype=dtype)  # noqa: E731
+        Qs = scalarize(Qf, example(q), example(qdot), t, fast_math=problem.fast_math)(qs, vs, t)[0]
         f = [f[i] + Qs[i] for i in range(n)]
     return M, f
 
@@ -81,11 +102,12 @@ def constraint_entries(problem: Problem, q, qdot, t, *, holonomic_only: bool = F
     C, D = problem.constraints, problem.velocity_constraints
     qs, vs = split(q), split(qdot)
     n = len(qs)
-    one = jnp.ones((), q.dtype)
+    dtype = jnp.result_type(qs[0])
+    one = jnp.ones((), dtype)
     one_t = jnp.ones_like(t)
     c, A, d, b = [], [], [], []
     if C is not None:
-        Cg = scalarize(lambda a, s: jnp.asarray(C(a, s), dtype=q.dtype), q, t)
+        Cg = scalarize(lambda a, s: jnp.asarray(C(a, s), dtype=dtype), example(q), t, fast_math=problem.fast_math)
 
         def Cs(qs_, t_):
             return list(Cg(qs_, t_)[0])
@@ -101,7 +123,8 @@ def constraint_entries(problem: Problem, q, qdot, t, *, holonomic_only: bool = F
         d += cd
         b += bb
     if D is not None and not holonomic_only:
-        Dg = scalarize(lambda a, v, s: jnp.asarray(D(a, v, s), dtype=q.dtype), q, qdot, t)
+        Df = lambda a, v, s: jnp.asarray(D(a, v, s), dtype=dtype)  # noqa: E731
+        Dg = scalarize(Df, example(q), example(qdot), t, fast_math=problem.fast_math)
 
         def Ds(qs_, vs_, t_):
             return list(Dg(qs_, vs_, t_)[0])

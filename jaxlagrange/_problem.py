@@ -67,7 +67,7 @@ class Problem:
 
 def as_time(t, like):
     """``t`` as a scalar of ``like``'s dtype (the state's), so float64 runs stay float64 and float32 stay float32."""
-    return jnp.asarray(t, dtype=jnp.result_type(like))
+    return jnp.asarray(t, dtype=jnp.result_type(like[0] if isinstance(like, tuple) else like))
 
 
 def make_problem(

@@ -113,24 +113,54 @@ def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_eve
     )(data, state, failed, k0, t0, dt)
 
 
+def _columns(x) -> tuple:
+    return tuple(x[:, i] for i in range(x.shape[-1]))
+
+
+def _all_finite(x):
+    """Per batch element: every entry of ``x`` (``(B, n)``, or a tuple of ``(B,)``) is finite."""
+    if isinstance(x, tuple):
+        return functools.reduce(jnp.logical_and, [jnp.isfinite(c) for c in x])
+    return jnp.all(jnp.isfinite(x), axis=-1)
+
+
 def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
     problem = combine(data, static)
     like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
     problem = problem.routed(like[0], like[1], t0)
     n_saves = steps // save_every
     block, chunk = plan
+    fast = problem.fast_math and problem.route == "entries"
+    # With the fast sin/cos the batch is carried as one (B,) array per coordinate (see ``_entries``): measured on
+    # the double pendulum, that layout is what lets XLA vectorize the polynomials (1.8× faster than (B, n) rows),
+    # while with XLA's own sin/cos calls the (B, n) layout is faster (1.8×), so each route keeps its best layout
+    entrywise = fast and integrator.entrywise
+    if entrywise:
+        state = jax.tree_util.tree_map(_columns, state)
+    exact = problem.replace(fast_math=False)
 
     def observe(s):
-        return jax.vmap(lambda x: integrator.observe(problem, x))(s)
+        q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
+        if entrywise:
+            q, v = jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
+        return q, v
+
+    def advance(prob, s, t):
+        s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+        q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
+        return s, ok & _all_finite(q) & _all_finite(v)
 
     def step(carry):
         k, s, failed = carry
         t = t0 + k * dt
-        s, ok = jax.vmap(lambda x: integrator.step(problem, x, t, dt))(s)
-        q, v = observe(s)
-        good = ok & jnp.all(jnp.isfinite(q), axis=-1) & jnp.all(jnp.isfinite(v), axis=-1)
+        s_new, good = advance(problem, s, t)
+        if fast:
+            # the fast sin/cos give NaN outside their range: redo the whole batch's step exactly, under one
+            # batch-level cond, when an element that has not failed before came out non-finite
+            redo = jnp.any(~good & (failed < 0))
+            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t), lambda: (s_new, good))
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
-        return k + 1, s, failed
+        return k + 1, s_new, failed
 
     if block is not None or chunk is not None:
         # reverse mode then recomputes each step next to its transpose instead of storing the step's
@@ -142,8 +172,19 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
         return carry, observe(carry[1])
 
     (k, state, failed), (qs, vs) = _scan_saves(save, (k0, state, failed), n_saves, block)
+    if entrywise:
+        state = _stack_state(state)
     # saves come out as (S, B, n): batch first, as Trajectory has it
     return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1)
+
+
+def _stack_state(state):
+    """The inverse of the per-coordinate split: every tuple of ``(B,)`` columns back to one ``(B, n)`` array."""
+    return jax.tree_util.tree_map(
+        lambda cols: jnp.stack(cols, axis=-1),
+        state,
+        is_leaf=lambda x: isinstance(x, tuple) and not any(isinstance(c, tuple) for c in x),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("static", "save_every", "batch"))
@@ -156,7 +197,7 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
     failed = failed[:B]
     S, n = qs.shape[1], qs.shape[2]
     ts = t0 + dt * jnp.arange(S, dtype=qs.dtype) * save_every
-    problem = combine(data, static)
+    problem = combine(data, static).replace(fast_math=False)
     lam = None
     if problem.constrained:
         problem = problem.routed(qs[0, 0], vs[0, 0], ts[0])
@@ -175,6 +216,7 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
 
 
 _BATCH = "batch"
+_LANES = 8
 # Fewer trajectories than this per device are run on one device: the split would only add a copy.
 _MIN_PER_DEVICE = 16
 
@@ -256,6 +298,7 @@ def simulate(
     progress=None,
     max_output_bytes: int | None = None,
     devices=None,
+    fast_math: bool | None = None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -284,6 +327,10 @@ def simulate(
         at least 16 trajectories per device (on a CPU, ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
         before any computation gives one device per core); ``False``: one device; a list of devices: those.
         The per-trajectory results do not depend on the split.
+      fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
+        polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
+        float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
+        for the whole batch. ``None`` (default): on for float64 on a CPU; ``False``: off.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -293,6 +340,8 @@ def simulate(
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
+    if fast_math not in (None, True, False):
+        raise ValueError(f"fast_math must be None, True or False, got {fast_math!r}")
     if problem.velocity_constraints is not None and not integrator.velocity_constraints:
         raise ValueError(
             f"velocity (nonholonomic) constraints need method='rk4': {type(integrator).__name__} handles holonomic "
@@ -314,6 +363,9 @@ def simulate(
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_initial_state(problem, qf, vf, t0)
+    if fast_math is None:
+        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu"
+    problem = problem.replace(fast_math=bool(fast_math))
 
     meter = as_progress_meter(progress)
     traced = is_tracer(qf, vf, t0, dt)
@@ -322,10 +374,17 @@ def simulate(
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
     mesh = _batch_mesh(B, devices, traced)
-    B_run = B if mesh is None else -(-B // mesh.size) * mesh.size
+    # Each device's share is padded to a multiple of _LANES when the fast polynomials run: XLA:CPU evaluates a
+    # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
+    # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
+    # trajectory's last bits would depend on the batch size and on the split over devices.
+    per = _LANES if problem.fast_math and not traced else 1
+    unit = per * (1 if mesh is None else mesh.size)
+    B_run = -(-B // unit) * unit
+    qf, vf = _pad(qf, B_run), _pad(vf, B_run)
     if mesh is not None:
         split = NamedSharding(mesh, PartitionSpec(_BATCH))
-        qf, vf = (jax.device_put(_pad(x, B_run), split) for x in (qf, vf))
+        qf, vf = jax.device_put(qf, split), jax.device_put(vf, split)
 
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)

@@ -27,6 +27,9 @@ class AbstractIntegrator:
     order: ClassVar[int]
     #: whether the method handles velocity (nonholonomic) constraints
     velocity_constraints: ClassVar[bool] = False
+    #: whether ``init``/``step``/``observe`` also work on a state whose vectors are tuples of scalars (one per
+    #: coordinate): ``simulate`` then carries a batch as one ``(B,)`` array per coordinate on the entry route
+    entrywise: ClassVar[bool] = False
 
     def init(self, problem: Problem, q, qdot, t) -> Any:
         raise NotImplementedError

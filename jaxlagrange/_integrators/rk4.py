@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
 from .._constraints import on_surface, project_state
@@ -26,6 +27,7 @@ class RK4(AbstractIntegrator):
     project_iters: int = 1
     order = 4
     velocity_constraints = True
+    entrywise = True
 
     def init(self, problem, q, qdot, t):
         return (q, qdot)
@@ -36,13 +38,21 @@ class RK4(AbstractIntegrator):
         def a(q, v, t):
             return solve(problem, q, v, t)[0]
 
+        def axpy(x, h, y):  # x + h y, on arrays or on tuples of scalars alike
+            return jax.tree_util.tree_map(lambda a, b: a + h * b, x, y)
+
+        def rk_sum(x, k1, k2, k3, k4):
+            return jax.tree_util.tree_map(
+                lambda x, a, b, c, d: x + (dt / 6) * (a + 2 * b + 2 * c + d), x, k1, k2, k3, k4
+            )
+
         h2 = 0.5 * dt
         k1q, k1v = v, a(q, v, t)
-        k2q, k2v = v + h2 * k1v, a(q + h2 * k1q, v + h2 * k1v, t + h2)
-        k3q, k3v = v + h2 * k2v, a(q + h2 * k2q, v + h2 * k2v, t + h2)
-        k4q, k4v = v + dt * k3v, a(q + dt * k3q, v + dt * k3v, t + dt)
-        q = q + (dt / 6) * (k1q + 2 * k2q + 2 * k3q + k4q)
-        v = v + (dt / 6) * (k1v + 2 * k2v + 2 * k3v + k4v)
+        k2q, k2v = axpy(v, h2, k1v), a(axpy(q, h2, k1q), axpy(v, h2, k1v), t + h2)
+        k3q, k3v = axpy(v, h2, k2v), a(axpy(q, h2, k2q), axpy(v, h2, k2v), t + h2)
+        k4q, k4v = axpy(v, dt, k3v), a(axpy(q, dt, k3q), axpy(v, dt, k3v), t + dt)
+        q = rk_sum(q, k1q, k2q, k3q, k4q)
+        v = rk_sum(v, k1v, k2v, k3v, k4v)
         ok = jnp.ones((), bool)
         if problem.constrained and self.project_iters > 0:
             q, v = project_state(problem, q, v, t + dt, self.project_iters)
