@@ -73,15 +73,25 @@ def rel_errors(params, keys=("m2", "l2")):
 
 
 def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
-    # 3 s of a double pendulum, 301 samples, σ = 1e-3 on q and q̇: m2 and l2 from 25% off to within 1%
+    # 3 s of a double pendulum, 301 samples, σ = 1e-3 on q and q̇: m2 and l2 from 25% off to within 1%.
+    # Levenberg–Marquardt (the default for two parameters) and Gauss–Newton reach the minimum L-BFGS reaches, in
+    # fewer steps, and at least as accurately.
     t, q, v = measure(double_pendulum_rhs(TRUE), [1.2, -0.6, 0.0, 0.0], 3.0, 0.01, 1e-3, seed=0)
     obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), jnp.asarray(v))
     res = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True)
+    assert res.optimizer == "levenberg_marquardt" and res.jacobian == "fwd" and res.converged
     assert max(rel_errors(res.params).values()) < 0.01, res.params
-    assert res.losses.shape == (40,) and res.steps == 40
+    assert res.losses.shape == (res.steps,) and res.steps < 40
     assert res.loss < 1e-3 * float(res.losses[0])
     assert set(res.grad_norm) == {"m2", "l2"} and res.wall_time > 0
     assert res.initial_states.q.shape == (30, 2)
+    lbfgs = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True, optimizer="lbfgs")
+    assert lbfgs.steps == 40 and lbfgs.jacobian is None
+    assert res.loss <= lbfgs.loss * (1 + 1e-9)
+    for key, err in rel_errors(res.params).items():
+        assert err <= rel_errors(lbfgs.params)[key] + 1e-7
+    # the Gauss–Newton uncertainty is the same whichever optimizer found the minimum
+    np.testing.assert_allclose(lbfgs.covariance, res.covariance, rtol=1e-4)
 
 
 def test_recovers_from_several_chaotic_trajectories_at_once():
@@ -199,6 +209,7 @@ def test_compiles_once_and_reports_progress(capsys):
             obs,
             dt=0.05,
             steps=steps,
+            optimizer="lbfgs",
             progress=True,
             log_every=10,
             callback=lambda step, loss, p: seen.append(step),
@@ -210,6 +221,31 @@ def test_compiles_once_and_reports_progress(capsys):
     assert "step 10/20" in out and "step 60/60" in out
     assert seen == [10, 20, 10, 20, 30, 40, 50, 60]
     assert abs(float(res.params["k"]) - 2.0) < 1e-2
+
+
+def test_least_squares_progress_and_callback(capsys):
+    # Levenberg–Marquardt reports from inside its compiled loop; returning True from the callback stops it there
+    obs = oscillator_data()
+    seen = []
+    res = jl.fit(
+        lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}),
+        {"k": 1.5},
+        obs,
+        dt=0.05,
+        steps=50,
+        optimizer="levenberg_marquardt",
+        progress=True,
+        log_every=1,
+        callback=lambda step, loss, p: seen.append((step, float(p["k"]))) or step >= 3,
+    )
+    assert res.steps == 3 and res.losses.shape == (3,) and [s for s, _ in seen] == [1, 2, 3]
+    assert "fit: step 3/50" in capsys.readouterr().out
+    assert res.params["k"] == seen[-1][1]
+    # run to convergence: the closed-form k = 2 (the data are exact, so to the integrator's accuracy)
+    for optimizer in ("levenberg_marquardt", "gauss_newton"):
+        model = lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]})
+        res = jl.fit(model, {"k": 1.8}, obs, dt=0.05, steps=50, optimizer=optimizer)
+        assert res.converged and res.steps < 50 and abs(float(res.params["k"]) - 2.0) < 1e-4
 
 
 def test_adam_callback_stops_early_and_positivity_mask():
@@ -270,3 +306,106 @@ def test_bad_inputs():
         jl.fit(model, p0, (obs.t, obs.q), dt=0.05, steps=5)
     with pytest.raises(ValueError, match="shape"):
         jl.fit(lambda p: lambda q, v, t: q * v, p0, obs, dt=0.05, steps=5)  # not a scalar Lagrangian
+
+
+# --- uncertainty and identifiability
+
+
+def test_covariance_matches_the_closed_form_gauss_newton_estimate():
+    # x = cos(ωt), ω = √k: the Jacobian of (x, ẋ) with respect to k is known in closed form, so σ² (JᵀJ)⁻¹ with
+    # σ² = RSS/(N − 1) can be computed independently of the integrator and of the log-space fit (positive=True)
+    k_true, sigma = 2.0, 0.01
+    t = np.arange(81) * 0.05
+    w = np.sqrt(k_true)
+    rng = np.random.default_rng(7)
+    x = np.cos(w * t) + sigma * rng.standard_normal(t.size)
+    v = -w * np.sin(w * t) + sigma * rng.standard_normal(t.size)
+    x[0], v[0] = 1.0, 0.0  # released from rest at a known displacement: the window starts there
+    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(x)[:, None], jnp.asarray(v)[:, None])
+    model = lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]})
+    res = jl.fit(model, {"k": 1.5}, obs, dt=0.01, window=None, positive=True)
+    k = float(res.params["k"])
+    wk, tt = np.sqrt(k), t[1:]
+    r = np.concatenate([np.cos(wk * tt) - x[1:], -wk * np.sin(wk * tt) - v[1:]])
+    J = np.concatenate([-tt * np.sin(wk * tt) / (2 * wk), -(np.sin(wk * tt) + wk * tt * np.cos(wk * tt)) / (2 * wk)])
+    var = (r @ r) / (r.size - 1) / (J @ J)
+    assert res.covariance.shape == (1, 1)
+    np.testing.assert_allclose(float(res.covariance[0, 0]), var, rtol=1e-3)
+    np.testing.assert_allclose(float(res.stderr["k"]), np.sqrt(var), rtol=1e-3)
+    np.testing.assert_allclose(res.residual_variance, sigma**2, rtol=0.25)  # σ² estimated from the residuals
+    assert abs(k - k_true) < 3 * np.sqrt(var) and res.unidentified == ()
+
+
+def test_stderr_coverage_over_100_noise_seeds():
+    # 100 damped oscillators q̈ = −k q − c q̇ with their own (k, c) and their own noise (σ = 0.01), fitted together
+    # as one 100-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
+    # (with σ² pooled), and one compiled fit stands for 100. Data: SciPy DOP853 at rtol 1e-12.
+    P, sigma = 100, 0.01
+    rng = np.random.default_rng(11)
+    k_true, c_true = rng.uniform(1.5, 2.5, P), rng.uniform(0.2, 0.4, P)
+    t = np.arange(31) * 0.1
+    sol = solve_ivp(
+        lambda t, y: np.concatenate([y[P:], -k_true * y[:P] - c_true * y[P:]]),
+        (0.0, t[-1]),
+        np.concatenate([np.ones(P), np.zeros(P)]),
+        t_eval=t,
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-12,
+    )
+    y = sol.y.T + sigma * rng.standard_normal(sol.y.T.shape)
+    y[0] = sol.y.T[0]  # released from rest at a known displacement
+    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(y[:, :P]), jnp.asarray(y[:, P:]))
+
+    def lagrangian(p, q, v, t):
+        return 0.5 * jnp.sum(v**2) - 0.5 * jnp.sum(p["k"] * q**2)
+
+    def damping(p, q, v, t):
+        return -p["c"] * v
+
+    def model(p):
+        return jl.System(Partial(lagrangian, p), forces=Partial(damping, p))
+
+    p0 = {"k": jnp.full(P, 2.0), "c": jnp.full(P, 0.3)}
+    res = jl.fit(model, p0, obs, dt=0.1, window=None, optimizer="levenberg_marquardt", steps=30)
+    assert res.converged and res.covariance.shape == (2 * P, 2 * P)
+    # flattened order: tree_leaves of {"c", "k"}, so c first
+    np.testing.assert_allclose(np.sqrt(np.diag(res.covariance))[:P], res.stderr["c"])
+    z = np.concatenate(
+        [
+            (np.asarray(res.params["k"]) - k_true) / res.stderr["k"],
+            (np.asarray(res.params["c"]) - c_true) / res.stderr["c"],
+        ]
+    )
+    within3 = [int(np.sum(np.abs(zi) < 3)) for zi in (z[:P], z[P:])]
+    assert min(within3) >= 95, within3
+    assert 0.55 <= np.mean(np.abs(z) < 1) <= 0.80, np.mean(np.abs(z) < 1)  # nominal 68%
+
+
+def test_plane_pendulum_mass_is_flagged_unidentifiable():
+    # L = ½ m l² θ̇² + m g l cos θ: m cancels from θ̈ = −(g/l) sin θ, so no data determine it; l is determined
+    g, l_true = 9.81, 1.0
+    t, q, v = measure(lambda t, y: [y[1], -g / l_true * np.sin(y[0])], [1.0, 0.0], 2.0, 0.02, 1e-3, seed=5)
+    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), jnp.asarray(v))
+
+    def pendulum(p, q, v, t):
+        return 0.5 * p["m"] * p["l"] ** 2 * v[0] ** 2 + p["m"] * g * p["l"] * jnp.cos(q[0])
+
+    with pytest.warns(UserWarning, match=r"params\['m'\] is not determined by the data"):
+        res = jl.fit(lambda p: Partial(pendulum, p), {"m": 2.0, "l": 0.8}, obs, dt=0.02, positive=True)
+    assert np.isinf(res.stderr["m"]) and np.isfinite(res.stderr["l"])
+    assert np.all(np.isinf(res.covariance[1])) and np.isfinite(res.covariance[0, 0])  # order: l, m
+    assert abs(float(res.params["l"]) - l_true) < 0.01
+    assert len(res.unidentified) == 1 and res.singular_values[-1] < 1e-8 * res.singular_values[0]
+
+
+def test_a_scale_common_to_all_of_L_is_flagged():
+    # L = ½ m ẋ² − ½ k x²: only k/m enters ẍ = −(k/m) x, so the warning names the combination δm/m = δk/k
+    obs = oscillator_data(k=2.0, m=1.0)
+    with pytest.warns(
+        UserWarning,
+        match=r"combination of params\['k'\], params\['m'\].*1·δparams\['k'\]/params\['k'\] \+ 1·δparams\['m'\]",
+    ):
+        res = jl.fit(lambda p: Partial(oscillator, p), {"m": 1.0, "k": 1.5}, obs, dt=0.05, positive=True)
+    assert np.isinf(res.stderr["m"]) and np.isinf(res.stderr["k"])
+    assert abs(float(res.params["k"]) / float(res.params["m"]) - 2.0) < 1e-3  # the ratio is determined
