@@ -4,7 +4,6 @@ Write ``L(q, qdot, t)``; mass matrices, Euler–Lagrange accelerations, multipli
 autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, differentiable integrators.
 """
 
-from . import _neural as neural  # noqa: F401 (the public namespace jl.neural)
 from ._conserved import cyclic_coordinates as cyclic_coordinates
 from ._conserved import noether_charge as noether_charge
 from ._constraints import constraint_forces as constraint_forces
