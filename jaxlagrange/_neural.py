@@ -152,13 +152,22 @@ def init_structured(
     key: jax.Array, n: int, hidden: Sequence[int] = (64, 64), *, n_features: int | None = None, dtype=None
 ) -> dict[str, list[dict[str, jax.Array]]]:
     """Parameters of ``structured_lagrangian`` for ``n`` coordinates: ``{"mass": MLP n_features → hidden →
-    n(n+1)/2, "potential": MLP n_features → hidden → 1}``, ``n_features`` as in ``init_mlp_lagrangian``."""
+    n(n+1)/2, "potential": MLP n_features → hidden → 1}``, ``n_features`` as in ``init_mlp_lagrangian``.
+
+    The mass network starts near ``C = I`` (``M ≈ (1 + ε) I``): its last layer is scaled by 0.1 and its diagonal
+    biases are ``softplus⁻¹(1)``. A plain random start gives ``C`` entries near zero, so ``M ≈ εI`` and
+    accelerations of order ``1/ε``, a loss many orders of magnitude off that Adam then spends its steps undoing.
+    """
     n_features = n if n_features is None else n_features
     k_mass, k_pot = jax.random.split(key)
-    return {
-        "mass": init_mlp(k_mass, (n_features, *hidden, n * (n + 1) // 2), dtype=dtype),
-        "potential": init_mlp(k_pot, (n_features, *hidden, 1), dtype=dtype),
+    mass = init_mlp(k_mass, (n_features, *hidden, n * (n + 1) // 2), dtype=dtype)
+    rows, cols = jnp.tril_indices(n)
+    last = mass[-1]
+    mass[-1] = {
+        "W": 0.1 * last["W"],
+        "b": jnp.where(rows == cols, jnp.log(jnp.expm1(1.0)), 0.0).astype(last["b"].dtype),
     }
+    return {"mass": mass, "potential": init_mlp(k_pot, (n_features, *hidden, 1), dtype=dtype)}
 
 
 def structured_lagrangian(

@@ -248,6 +248,18 @@ def test_least_squares_progress_and_callback(capsys):
         assert res.converged and res.steps < 50 and abs(float(res.params["k"]) - 2.0) < 1e-4
 
 
+def test_solver_option_reaches_simulate():
+    # solver= passes through to jl.simulate: the LU and least-squares solves give the same fit as Cholesky here
+    obs = oscillator_data()
+    model = lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]})
+    fits = [jl.fit(model, {"k": 1.8}, obs, dt=0.05, solver=s) for s in ("cholesky", "lu", "pinv")]
+    for res in fits[1:]:
+        np.testing.assert_allclose(float(res.params["k"]), float(fits[0].params["k"]), rtol=1e-10)
+    assert abs(float(fits[0].params["k"]) - 2.0) < 1e-4
+    with pytest.raises(ValueError, match="solver"):
+        jl.fit(model, {"k": 1.8}, obs, dt=0.05, solver="qr")
+
+
 def test_adam_callback_stops_early_and_positivity_mask():
     # returning True from the callback stops the fit; a mask fits only the chosen leaves in log space
     obs = oscillator_data(k=2.0, m=1.0)

@@ -135,3 +135,15 @@ def test_structured_model_trains_with_fit_on_trajectories():
     xs = jnp.linspace(-0.8, 0.8, 5)
     acc = jax.vmap(lambda x: jl.accelerations(L)(jnp.array([x]), jnp.zeros(1), 0.0)[0])(xs)
     np.testing.assert_allclose(acc, -2.0 * xs, atol=0.2)
+
+
+@pytest.mark.parametrize("dtype, rtol", [(jnp.float64, 1e-10), (jnp.float32, 1e-5)])
+def test_mlp_accelerations_with_pinv_match_the_lnn_formula(dtype, rtol):
+    # a random MLP Lagrangian (4 → 128 → 128 → 1, softplus) has an indefinite ∂²L/∂q̇²: the engine's least-squares
+    # solve (solver="pinv") gives the LNN paper's accelerations, finite at every state
+    L = jl.neural.mlp_lagrangian(jl.neural.init_mlp_lagrangian(jax.random.key(9), 2, (128, 128), dtype=dtype))
+    qs, vs = random_states(jax.random.key(10), 256, 2, dtype)
+    engine = jax.jit(jax.vmap(jl.accelerations(L, solver="pinv"), (0, 0, None)))(qs, vs, jnp.zeros((), dtype))
+    paper = jax.jit(jax.vmap(lambda q, v: lnn_accelerations(L, q, v)))(qs, vs)
+    assert engine.dtype == dtype and bool(jnp.all(jnp.isfinite(engine)))
+    assert float(jnp.max(jnp.abs(engine - paper)) / jnp.max(jnp.abs(paper))) < rtol
