@@ -52,7 +52,11 @@ class FitResult(NamedTuple):
       parameters themselves (not their logs) and the free window states, which are profiled out (nuisance
       parameters: this is the parameter block of the full inverse). Rows and columns of undetermined parameters
       are inf. ``None`` when not computed (``uncertainty=False``, or more than 1000 fitted numbers).
-    stderr: pytree like ``params``, ``√diag(covariance)``; inf for a parameter the data do not determine.
+    stderr: pytree like ``params``, ``√diag(covariance)``; inf for a parameter the data do not determine. Like any
+      Gauss–Newton estimate it assumes independent residuals. With ``free_initial=None`` every window starts from
+      a noisy observed state, which correlates the residuals of a window and biases the fit (on the double
+      pendulum of tests/test_fit.py, m₂ lands 4 stderr off), so fit the states (``free_initial="state"``) where
+      the standard errors matter.
     singular_values: ``(k,)``, descending: of the parameter Jacobian after profiling out the window states, each
       column scaled by ``|p_i|`` (relative sensitivities ``∂r/∂ln p``, unit-free). A value ``≤ rcond · max`` is a
       direction the data do not determine.
