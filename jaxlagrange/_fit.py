@@ -729,7 +729,8 @@ def _uncertainty(J: np.ndarray, r: np.ndarray, params, k: int, n_resid: int, rco
         part = np.abs(v) > _NULL_WEIGHT
         flagged |= part
         rel = sv / s[0] if s[0] > 0 else 0.0
-        idx = np.flatnonzero(part)[np.argsort(-np.abs(v[part]))]  # largest weights first
+        # largest weights first (ties, to 3 digits, in the flattened order)
+        idx = np.flatnonzero(part)[np.argsort(-np.round(np.abs(v[part]), 3), kind="stable")]
         if idx.size == 1:
             messages.append(
                 f"{names[idx[0]]} is not determined by the data (relative singular value {rel:.1e}): the residuals "

@@ -137,13 +137,31 @@ def test_structured_model_trains_with_fit_on_trajectories():
     np.testing.assert_allclose(acc, -2.0 * xs, atol=0.2)
 
 
-@pytest.mark.parametrize("dtype, rtol", [(jnp.float64, 1e-10), (jnp.float32, 1e-5)])
-def test_mlp_accelerations_with_pinv_match_the_lnn_formula(dtype, rtol):
+def test_mlp_accelerations_with_pinv_match_the_lnn_formula():
     # a random MLP Lagrangian (4 → 128 → 128 → 1, softplus) has an indefinite ∂²L/∂q̇²: the engine's least-squares
     # solve (solver="pinv") gives the LNN paper's accelerations, finite at every state
-    L = jl.neural.mlp_lagrangian(jl.neural.init_mlp_lagrangian(jax.random.key(9), 2, (128, 128), dtype=dtype))
-    qs, vs = random_states(jax.random.key(10), 256, 2, dtype)
-    engine = jax.jit(jax.vmap(jl.accelerations(L, solver="pinv"), (0, 0, None)))(qs, vs, jnp.zeros((), dtype))
-    paper = jax.jit(jax.vmap(lambda q, v: lnn_accelerations(L, q, v)))(qs, vs)
-    assert engine.dtype == dtype and bool(jnp.all(jnp.isfinite(engine)))
-    assert float(jnp.max(jnp.abs(engine - paper)) / jnp.max(jnp.abs(paper))) < rtol
+    key = jax.random.key(9)
+    L = jl.neural.mlp_lagrangian(jl.neural.init_mlp_lagrangian(key, 2, (128, 128), dtype=jnp.float32))
+    L64 = jl.neural.mlp_lagrangian(jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), L.params))
+    q32, v32 = random_states(jax.random.key(10), 256, 2, jnp.float32)
+    q64, v64 = q32.astype(jnp.float64), v32.astype(jnp.float64)
+
+    def both(L, q, v):
+        engine = jax.jit(jax.vmap(jl.accelerations(L, solver="pinv"), (0, 0, None)))(q, v, jnp.zeros((), q.dtype))
+        return engine, jax.jit(jax.vmap(lambda q, v: lnn_accelerations(L, q, v)))(q, v)
+
+    e64, p64 = both(L64, q64, v64)
+    np.testing.assert_allclose(e64, p64, rtol=1e-10, atol=1e-10 * float(jnp.max(jnp.abs(p64))))
+    # float32: as accurate as the formula against the float64 result, and equal to it to 1e-5 where M is well
+    # conditioned (where it is not, cond(M) ~ 1e4 here, both float32 routes are off by ~1e-3, alike)
+    e32, p32 = both(L, q32, v32)
+    assert e32.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(e32)))
+    norm = np.linalg.norm(np.asarray(p64), axis=1)
+    err_engine = np.linalg.norm(np.asarray(e32, np.float64) - p64, axis=1) / norm
+    err_paper = np.linalg.norm(np.asarray(p32, np.float64) - p64, axis=1) / norm
+    assert np.all(err_engine <= 2 * err_paper + 1e-5), np.max(err_engine - 2 * err_paper)
+    cond = np.linalg.cond(np.asarray(jax.vmap(jl.mass_matrix(L64), (0, 0, None))(q64, v64, 0.0)))
+    well = cond < 100
+    assert well.sum() > 100
+    agree = np.linalg.norm(np.asarray(e32 - p32, np.float64), axis=1) / np.linalg.norm(np.asarray(p32), axis=1)
+    assert np.max(agree[well]) < 1e-5, np.max(agree[well])
