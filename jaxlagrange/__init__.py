@@ -6,7 +6,6 @@ autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, dif
 
 from importlib import metadata as _metadata
 
-from . import _neural as neural  # noqa: F401 (the public namespace jl.neural)
 from ._conserved import cyclic_coordinates as cyclic_coordinates
 from ._conserved import noether_charge as noether_charge
 from ._dynamics import energy as energy
