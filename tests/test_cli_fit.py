@@ -174,3 +174,17 @@ def test_bad_fit_arguments_give_one_line_and_status_2(capsys, data, bad_files, a
     assert last.startswith("jaxlagrange: error: ") and message in last, err
     assert all(line.startswith("jaxlagrange: warning: ") for line in warned), err
     assert "Traceback" not in err and "fit: step" not in err
+
+
+def test_fit_table_has_stderr_and_flags_the_mass(capsys, data):
+    # the plane pendulum's mass cancels from the motion (φ̈ = −(g/l) sin φ): fitting m and l together, the table's
+    # ± column gives l a finite standard error and m "undetermined", and the library's warning names params['m']
+    rc, out, err = cli(
+        capsys, "fit", "plane_pendulum", "--data", data, "--fit", "l,m", "--param", "l=1.0", "--steps", 50,
+    )  # fmt: skip
+    assert rc == 0, err
+    assert "± stderr" in out
+    row_l = re.search(r"^l\s+\S+\s+\S+\s+(\S+)", out, re.MULTILINE).group(1)
+    assert 0 < float(row_l) < 1e-3
+    assert re.search(r"^m\s+\S+\s+\S+\s+undetermined", out, re.MULTILINE)
+    assert "params['m']" in out + err

@@ -26,8 +26,8 @@ def register(sub, common) -> None:
         help="fit parameters of a system to a trajectory file",
         description="Fit the parameters named by --fit so that SYSTEM reproduces the trajectory in --data, with"
         " jl.fit (multiple shooting: windows of --window observation intervals, each integrated from its own"
-        " observed state; L-BFGS or Adam on the mean squared misfit). The model is the factory called with the"
-        " fitted values and the fixed --param values (the factory's defaults for the rest).",
+        " observed state; Levenberg–Marquardt, Gauss–Newton, L-BFGS or Adam on the squared misfit). The model is"
+        " the factory called with the fitted values and the fixed --param values (the factory's defaults for the rest).",
     )
     p.add_argument("system", metavar="SYSTEM", help="a catalog name ('jaxlagrange list') or path/to/file.py:factory")
     p.add_argument(
@@ -60,8 +60,9 @@ def register(sub, common) -> None:
     )
     p.add_argument("--positive", action="store_true", help="fit the parameters as exp(u): they stay positive")
     p.add_argument(
-        "--optimizer", choices=("lbfgs", "adam"), default="lbfgs",
-        help="L-BFGS with a line search (default), or Adam with a cosine schedule (for many parameters)",
+        "--optimizer", choices=("auto", "levenberg_marquardt", "gauss_newton", "lbfgs", "adam"), default="auto",
+        help="auto (default: Levenberg–Marquardt for up to 64 fitted numbers, else L-BFGS), levenberg_marquardt, "
+        "gauss_newton, lbfgs (with a line search), or adam (with a cosine schedule, for many parameters)",
     )  # fmt: skip
     p.add_argument(
         "--learning-rate", type=positive_float, default=None, metavar="LR",
@@ -252,7 +253,7 @@ def main(args) -> int:
         warnings.simplefilter("always", UserWarning)
         try:
             res = jl.fit(
-                model, start, traj, dt=dt, optimizer=None if args.optimizer == "lbfgs" else "adam", steps=steps,
+                model, start, traj, dt=dt, optimizer=None if args.optimizer == "auto" else args.optimizer, steps=steps,
                 method=method, window=args.window, positive=args.positive, learning_rate=learning_rate,
                 callback=callback if args.progress else None,
             )  # fmt: skip
@@ -285,7 +286,9 @@ def main(args) -> int:
             "grad_norm": {k: np.asarray(v).tolist() for k, v in res.grad_norm.items()},
             "losses": np.asarray(res.losses, dtype=float).tolist(),
             "dt": dt, "method": method, "window": args.window, "positive": bool(args.positive),
-            "optimizer": args.optimizer, **({"learning_rate": learning_rate} if args.optimizer == "adam" else {}),
+            "optimizer": res.optimizer, **({"learning_rate": learning_rate} if args.optimizer == "adam" else {}),
+            "stderr": {k: np.asarray(v).tolist() for k, v in res.stderr.items()},
+            "covariance": np.asarray(res.covariance).tolist(), "unidentified": list(res.unidentified),
             "version": jl.__version__,
         }  # fmt: skip
         text = json.dumps(record, indent=2, allow_nan=True) + "\n"
@@ -307,12 +310,14 @@ def _table(names, start, fitted, res, in_file: dict) -> None:
     for name in names:
         s0, f1 = np.atleast_1d(start[name]), np.atleast_1d(fitted[name])
         g = np.atleast_1d(np.asarray(res.grad_norm[name]))
+        err = np.atleast_1d(np.asarray(res.stderr[name], dtype=float)) if res.stderr is not None else None
         ref = np.atleast_1d(np.asarray(in_file[name], dtype=float)) if name in in_file else None
         for i in range(f1.size):
             label = name if np.ndim(start[name]) == 0 else f"{name}[{i}]"
             file_value = f"{ref[i]:.8g}" if ref is not None and ref.size == f1.size else "-"
-            rows.append((label, f"{s0[i]:.8g}", f"{f1[i]:.10g}", file_value, f"{g[min(i, g.size - 1)]:.2g}"))
-    header = ("parameter", "start", "fitted", "in data file", "|grad|")
-    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(5)]
+            pm = "-" if err is None else ("undetermined" if not np.isfinite(err[i]) else f"{err[i]:.2g}")
+            rows.append((label, f"{s0[i]:.8g}", f"{f1[i]:.10g}", pm, file_value, f"{g[min(i, g.size - 1)]:.2g}"))
+    header = ("parameter", "start", "fitted", "± stderr", "in data file", "|grad|")
+    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(6)]
     for r in [header, *rows]:
-        say(f"{r[0]:<{widths[0]}}  " + "  ".join(f"{r[j]:>{widths[j]}}" for j in range(1, 5)))
+        say(f"{r[0]:<{widths[0]}}  " + "  ".join(f"{r[j]:>{widths[j]}}" for j in range(1, 6)))
