@@ -27,7 +27,8 @@ def register(sub, common) -> None:
         description="Fit the parameters named by --fit so that SYSTEM reproduces the trajectory in --data, with"
         " jl.fit (multiple shooting: windows of --window observation intervals, each integrated from its own"
         " observed state; Levenberg–Marquardt, Gauss–Newton, L-BFGS or Adam on the squared misfit). The model is"
-        " the factory called with the fitted values and the fixed --param values (the factory's defaults for the rest).",
+        " the factory called with the fitted values and the fixed --param values"
+        " (the factory's defaults for the rest).",
     )
     p.add_argument("system", metavar="SYSTEM", help="a catalog name ('jaxlagrange list') or path/to/file.py:factory")
     p.add_argument(
