@@ -27,9 +27,11 @@ import optax
 import optimistix as optx
 from jax.experimental import io_callback
 
-from ._pytree import combine, partition
-from ._simulate import Trajectory, simulate
+from ._checks import check_dt, check_steps
+from ._pytree import combine, is_tracer, partition
+from ._simulate import simulate
 from ._system import System
+from ._trajectory import Trajectory
 
 
 class FitResult(NamedTuple):
@@ -290,12 +292,11 @@ def fit(
     Raises ``ValueError`` for observation times off the grid, shapes that do not match, or a bad option.
     """
     start = time.perf_counter()
-    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps < 1:
-        raise ValueError(f"steps must be an integer >= 1, got {steps!r}")
-    dt_val = np.asarray(dt)
-    if dt_val.shape != () or not np.isfinite(dt_val) or not dt_val > 0:
-        raise ValueError(f"dt must be a positive, finite scalar, got {dt!r}")
-    dt = float(dt_val)
+    steps = check_steps(steps)
+    if is_tracer(dt):
+        raise ValueError("fit: dt must be a concrete number (the observation grid is built from it on the host)")
+    check_dt(dt)
+    dt = float(np.asarray(dt))
     if window is not None and (not isinstance(window, (int, np.integer)) or isinstance(window, bool) or window < 1):
         raise ValueError(
             f"window must be a positive integer (observation intervals per window) or None, got {window!r}"
