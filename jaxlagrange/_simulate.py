@@ -34,7 +34,7 @@ from ._progress import NoProgressMeter, as_progress_meter
 from ._pytree import combine, is_tracer, partition
 from ._trajectory import Trajectory
 
-__all__ = ["Trajectory", "simulate"]
+__all__ = ["simulate"]
 
 
 def _scan_steps(step, carry, n: int, chunk: int | None):
