@@ -79,9 +79,11 @@ def test_variational_energy_bounded_over_1e5_steps():
     assert abs(slope) < 0.5 * rel.max()
 
 
-def test_variational_map_is_symplectic():
-    # The one-step map (q, p) → (q', p') preserves the canonical 2-form: Dφᵀ Ω Dφ = Ω.
-    integ = jl.Variational(newton_iters=8)
+@pytest.mark.parametrize("order", [2, 4, 6])
+def test_variational_map_is_symplectic(order):
+    # The one-step map (q, p) → (q', p') preserves the canonical 2-form: Dφᵀ Ω Dφ = Ω (the compositions of order
+    # 4 and 6 too).
+    integ = jl.Variational(order=order, newton_iters=10)
     from jaxlagrange._problem import make_problem
 
     prob = make_problem(double_pendulum)

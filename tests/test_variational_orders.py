@@ -1,6 +1,6 @@
 """Higher-order variational integrators (``jl.Variational(order=4 | 6)``): symmetric compositions of the midpoint
 step. Measured orders against a SciPy DOP853 reference, constrained runs included (each substep is a RATTLE-type
-step), energy bounded over 10⁵ steps, and the one-step map symplectic to rounding."""
+step), energy bounded over 10⁵ steps, and (in test_integrators) the one-step map symplectic to rounding."""
 
 import functools
 
@@ -110,26 +110,6 @@ def test_energy_bounded_over_1e5_steps(order):
     print(f"order {order}: max |ΔE/E| {rel.max():.3e} (halves {first:.3e}, {second:.3e})")
     assert rel.max() < (1e-5 if order == 4 else 1e-6)
     assert second < 1.5 * first + 1e-13
-
-
-@pytest.mark.parametrize("order", [4, 6])
-def test_one_step_map_is_symplectic(order):
-    # (q, p) → (q', p') preserves the canonical 2-form: Dφᵀ Ω Dφ = Ω
-    from jaxlagrange._problem import make_problem
-
-    integ = jl.Variational(order=order, newton_iters=10)
-    prob = make_problem(double_pendulum)
-    M = jl.mass_matrix(double_pendulum)
-
-    def phi(y):
-        q, p = y[:2], y[2:]
-        v = jnp.linalg.solve(M(q, jnp.zeros(2), 0.0), p)  # L is quadratic in v with M(q) only
-        (q1, _, p1), _ = integ.step(prob, (q, v, p), 0.0, 0.05)
-        return jnp.concatenate([q1, p1])
-
-    D = jax.jacfwd(phi)(jnp.array([0.9, -0.3, 0.4, 0.2]))
-    Om = jnp.block([[jnp.zeros((2, 2)), jnp.eye(2)], [-jnp.eye(2), jnp.zeros((2, 2))]])
-    np.testing.assert_allclose(D.T @ Om @ D, Om, atol=1e-11)
 
 
 def test_bad_order_is_refused():
