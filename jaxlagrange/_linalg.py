@@ -3,10 +3,9 @@
 The engine solves one tiny system ``M x = b`` per batch element and per RK4 stage. A LAPACK custom call
 (``jnp.linalg.solve``, ``cho_solve``) inside ``vmap`` + ``lax.scan`` deadlocks XLA:CPU on 2-core machines and is
 slower for small ``n`` anyway, so every solve here is built from elementwise ops, which XLA vectorizes across the
-batch. Sizes up to ``_UNROLL`` are fully unrolled (straight-line code); larger sizes use a ``fori_loop`` over
-blocks of ``_BLOCK`` columns whose body is matrix products plus one unrolled ``_BLOCK × _BLOCK`` block, so compile
-time stays flat as ``n`` grows. ``ldl_solve_entries`` works on scalar entries for the engine's fused small-``n``
-hot path.
+batch. The symmetric positive definite solve of the array route (``spd_solve``) is one ``fori_loop`` over the
+pivots, whose compile time does not grow with ``n``; the LU solves are unrolled up to ``_UNROLL``.
+``ldl_solve_entries`` works on scalar entries for the engine's fused small-``n`` hot path.
 
 ``solve``/``solve_entries`` pick the factorization named by a problem's ``solver``: ``"cholesky"`` (symmetric
 positive definite; on entries a square-root-free ``LDLᵀ``, which also solves a negative definite matrix),
@@ -21,7 +20,9 @@ import jax.numpy as jnp
 from jax import lax
 
 _UNROLL = 8
-_BLOCK = 8
+# pivots per iteration of the Gauss–Jordan loop: fewer loop trips for a slightly larger body (measured on the
+# N-link chain at N = 32: 4 pivots per trip cut the solve's time by a quarter against 1, 8 gave no more)
+_GJ_UNROLL = 4
 
 
 def ldl_solve_entries(A, rhs):
@@ -65,147 +66,40 @@ def ldl_solve_entries(A, rhs):
     return out
 
 
-def _cholesky_unrolled(A: jax.Array) -> list:
-    """Entries of the Cholesky factor of a small ``(n, n)`` array, as a nested list (upper entries ``None``).
+def spd_solve(A: jax.Array, b: jax.Array) -> jax.Array:
+    """``A⁻¹ b`` for a symmetric positive definite ``(n, n)`` ``A``; ``b`` is ``(n,)`` or ``(n, k)``.
 
-    One reciprocal square root per column: the other entries of the column are products, not divisions.
+    Gauss–Jordan elimination without pivoting on ``[A | b]`` in a ``fori_loop`` over the pivots,
+    ``_GJ_UNROLL`` pivots per trip: pivot ``k`` scales row ``k`` by ``1/A_kk`` and subtracts ``A_ik`` times it
+    from every other row ``i``, which leaves ``[I | A⁻¹ b]``. The pivots are those of ``A = U D Uᵀ`` (the
+    leading Schur complements), all positive for a definite ``A``, so no pivoting is needed; a pivot ``≤ 0``
+    (``A`` not positive definite) gives NaN, as a Cholesky factor would.
+
+    Why not a Cholesky factorization: under ``vmap`` every operation here is one elementwise update of the whole
+    batch's ``(n, n + k)`` arrays in one small loop body, so compile time does not grow with ``n``, and it is one
+    loop instead of a factorization plus two substitutions. It does ``n²(n + k)`` multiply-adds against
+    ``n³/3 + 2n²k``, but in a fixed-shape loop the trailing-submatrix savings cannot be had without masking.
+    Measured on the ``N``-link chain (batch 256, RK4, ``benchmarks/bench_chain.py``): the unrolled Cholesky
+    it replaced for ``n ≤ 8`` compiled 2–3× longer and ran no faster; the blocked one for larger ``n`` compiled
+    in 16 s at ``N = 16``; a fully unrolled right-looking Cholesky on shrinking static slices compiled in 28 s
+    of CPU time at ``N = 32`` and ran slower.
     """
     n = A.shape[-1]
-    Lc = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[j, j]
-        for k in range(j):
-            s = s - Lc[j][k] * Lc[j][k]
-        r = lax.rsqrt(s)
-        Lc[j][j] = s * r
-        for i in range(j + 1, n):
-            s = A[i, j]
-            for k in range(j):
-                s = s - Lc[i][k] * Lc[j][k]
-            Lc[i][j] = s * r
-    return Lc
+    vec = b.ndim == 1
+    X = jnp.concatenate([A, (b[:, None] if vec else b).astype(A.dtype)], axis=1)
+    rows = jnp.arange(n)
+    nan = jnp.array(jnp.nan, A.dtype)
 
+    def pivot(k, X):
+        row = lax.dynamic_index_in_dim(X, k, axis=0, keepdims=False)
+        col = lax.dynamic_index_in_dim(X, k, axis=1, keepdims=False)
+        p = lax.dynamic_index_in_dim(row, k, keepdims=False)
+        row = row * jnp.where(p > 0, 1 / p, nan)
+        X = X - jnp.where(rows == k, 0.0, col)[:, None] * row[None, :]
+        return lax.dynamic_update_index_in_dim(X, row, k, axis=0)
 
-def _as_array(Lc: list, dtype) -> jax.Array:
-    zero = jnp.zeros((), dtype)
-    return jnp.stack([jnp.stack([x if x is not None else zero for x in row]) for row in Lc])
-
-
-def _padded(A: jax.Array, n_pad: int) -> jax.Array:
-    """``A`` bordered by an identity block to size ``n + n_pad`` (its Cholesky factor is bordered the same way)."""
-    if n_pad == 0:
-        return A
-    n = A.shape[-1]
-    out = jnp.eye(n + n_pad, dtype=A.dtype)
-    return out.at[:n, :n].set(A)
-
-
-def cholesky(A: jax.Array) -> jax.Array:
-    """Lower-triangular ``Lc`` with ``A = Lc Lcᵀ`` for a symmetric positive definite ``A`` of shape ``(n, n)``.
-
-    Up to ``_UNROLL`` fully unrolled. Beyond, blocked right-looking Cholesky in a ``fori_loop`` over blocks of
-    ``_BLOCK`` columns (``A`` bordered by an identity to a multiple of ``_BLOCK``): each block computes its
-    columns left-looking within the block, on whole columns (diagonal block and panel at once), then updates the
-    matrix as ``A ← A − P Pᵀ`` with the block's columns ``P``. The ``O(n³)`` work is one matrix product per block
-    and the compiled loop body does not grow with ``n``. An indefinite ``A`` gives NaN; callers check definiteness
-    on concrete inputs beforehand.
-    """
-    n = A.shape[-1]
-    if n <= _UNROLL:
-        return _as_array(_cholesky_unrolled(A), A.dtype)
-    b = _BLOCK
-    N = -(-n // b) * b
-    A = _padded(A, N - n)
-    rows = jnp.arange(N)
-
-    def block(k, carry):
-        A, Lc = carry
-        s = k * b
-        cols = []
-        for j in range(b):
-            v = lax.dynamic_index_in_dim(A, s + j, axis=1, keepdims=False)
-            for i in range(j):
-                v = v - cols[i] * lax.dynamic_index_in_dim(cols[i], s + j, keepdims=False)
-            r = lax.rsqrt(lax.dynamic_index_in_dim(v, s + j, keepdims=False))
-            cols.append(jnp.where(rows >= s + j, v * r, 0.0))
-        P = jnp.stack(cols, axis=1)
-        return A - P @ P.T, lax.dynamic_update_slice(Lc, P, (0, s))
-
-    Lc = lax.fori_loop(0, N // b, block, (A, jnp.zeros_like(A)))[1]
-    return Lc[:n, :n]
-
-
-def _forward(Lc: jax.Array, b: jax.Array) -> jax.Array:
-    """Solve ``Lc y = b`` for lower-triangular ``Lc``; ``b`` is ``(n,)`` or ``(n, k)``."""
-    n = Lc.shape[-1]
-    if n <= _UNROLL:
-        y = []
-        for i in range(n):
-            s = b[i]
-            for k in range(i):
-                s = s - Lc[i, k] * y[k]
-            y.append(s / Lc[i, i])
-        return jnp.stack(y)
-    bs = _BLOCK
-    N = -(-n // bs) * bs
-    Lc = _padded(Lc, N - n)
-    y0 = jnp.zeros((N,) + b.shape[1:], b.dtype).at[:n].set(b)
-    rows = jnp.arange(N).reshape((N,) + (1,) * (b.ndim - 1))
-
-    def block(k, y):
-        # rows s..s+bs: L_kk y_k = b_k − L[k, :s] y[:s]  (y[s:] still holds b: masked out of the product)
-        s = k * bs
-        Lrow = lax.dynamic_slice_in_dim(Lc, s, bs, axis=0)
-        r = lax.dynamic_slice_in_dim(y, s, bs, axis=0) - Lrow @ jnp.where(rows < s, y, 0.0)
-        Lkk = lax.dynamic_slice_in_dim(Lrow, s, bs, axis=1)
-        yk = []
-        for i in range(bs):
-            acc = r[i]
-            for j in range(i):
-                acc = acc - Lkk[i, j] * yk[j]
-            yk.append(acc / Lkk[i, i])
-        return lax.dynamic_update_slice_in_dim(y, jnp.stack(yk), s, axis=0)
-
-    return lax.fori_loop(0, N // bs, block, y0)[:n]
-
-
-def _backward(Lc: jax.Array, y: jax.Array) -> jax.Array:
-    """Solve ``Lcᵀ x = y`` for lower-triangular ``Lc``."""
-    n = Lc.shape[-1]
-    if n <= _UNROLL:
-        x = [None] * n
-        for i in reversed(range(n)):
-            s = y[i]
-            for k in range(i + 1, n):
-                s = s - Lc[k, i] * x[k]
-            x[i] = s / Lc[i, i]
-        return jnp.stack(x)
-    bs = _BLOCK
-    N = -(-n // bs) * bs
-    Lc = _padded(Lc, N - n)
-    x0 = jnp.zeros((N,) + y.shape[1:], y.dtype).at[:n].set(y)
-    rows = jnp.arange(N).reshape((N,) + (1,) * (y.ndim - 1))
-
-    def block(r, x):
-        # rows s..s+bs: L_kkᵀ x_k = y_k − L[s+bs:, k]ᵀ x[s+bs:]
-        s = (N // bs - 1 - r) * bs
-        Lcol = lax.dynamic_slice_in_dim(Lc, s, bs, axis=1)
-        rhs = lax.dynamic_slice_in_dim(x, s, bs, axis=0) - Lcol.T @ jnp.where(rows >= s + bs, x, 0.0)
-        Lkk = lax.dynamic_slice_in_dim(Lcol, s, bs, axis=0)
-        xk = [None] * bs
-        for i in reversed(range(bs)):
-            acc = rhs[i]
-            for j in range(i + 1, bs):
-                acc = acc - Lkk[j, i] * xk[j]
-            xk[i] = acc / Lkk[i, i]
-        return lax.dynamic_update_slice_in_dim(x, jnp.stack(xk), s, axis=0)
-
-    return lax.fori_loop(0, N // bs, block, x0)[:n]
-
-
-def cho_solve(Lc: jax.Array, b: jax.Array) -> jax.Array:
-    """``A⁻¹ b`` from the Cholesky factor ``Lc`` of ``A``; ``b`` is ``(n,)`` or ``(n, k)``."""
-    return _backward(Lc, _forward(Lc, b))
+    X = lax.fori_loop(0, n, pivot, X, unroll=_GJ_UNROLL)
+    return X[:, n] if vec else X[:, n:]
 
 
 def lu_solve(A: jax.Array, b: jax.Array) -> jax.Array:
@@ -296,7 +190,7 @@ def pinv_solve(A: jax.Array, b: jax.Array) -> jax.Array:
 def solve(A: jax.Array, b: jax.Array, solver: str = "cholesky") -> jax.Array:
     """``A⁻¹ b`` (or ``A⁺ b``) by the named ``solver``; ``b`` is ``(n,)`` or ``(n, k)``."""
     if solver == "cholesky":
-        return cho_solve(cholesky(A), b)
+        return spd_solve(A, b)
     if solver == "lu":
         return lu_solve_pivoted(A, b)
     if solver == "pinv":

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from helpers import double_pendulum, double_pendulum_eom
 
+import jaxlagrange as jl
 from jaxlagrange import _linalg as la
+from jaxlagrange import systems
 from jaxlagrange._dynamics import el_accelerations, el_terms
 from jaxlagrange._problem import make_problem
 
@@ -20,21 +22,31 @@ def _spd(rng, batch, n):
     return X @ np.swapaxes(X, 1, 2) + n * np.eye(n)
 
 
-_cho = jax.jit(jax.vmap(lambda A, b: la.cho_solve(la.cholesky(A), b)))
-_chol = jax.jit(jax.vmap(la.cholesky))
+_spd_solve = jax.jit(jax.vmap(la.spd_solve))
 _lu = jax.jit(jax.vmap(la.lu_solve))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5, 8, 9, 13, 16, 33, 64])
-def test_cholesky_solve_matches_numpy(n):
-    # SPD systems M x = b (mass matrices): plain-jnp Cholesky solve equals LAPACK's solve to rounding
+def test_spd_solve_matches_numpy(n):
+    # SPD systems M x = b (mass matrices), one and several right-hand sides (the multiplier equations' M⁻¹Jᵀ):
+    # the plain-jnp Gauss–Jordan solve equals LAPACK's solve to rounding
     rng = np.random.default_rng(n)
-    A, b = _spd(rng, 4, n), rng.normal(size=(4, n))
-    x = np.asarray(_cho(jnp.asarray(A), jnp.asarray(b)))
+    A, b, B = _spd(rng, 4, n), rng.normal(size=(4, n)), rng.normal(size=(4, n, 3))
+    x = np.asarray(_spd_solve(jnp.asarray(A), jnp.asarray(b)))
     ref = np.linalg.solve(A, b[..., None])[..., 0]
     assert np.max(np.abs(x - ref)) <= 1e-12 * max(1.0, np.max(np.abs(ref)))
-    Lc = np.asarray(_chol(jnp.asarray(A)))
-    np.testing.assert_allclose(Lc, np.linalg.cholesky(A), atol=1e-12 * np.max(np.abs(A)))
+    X = np.asarray(_spd_solve(jnp.asarray(A), jnp.asarray(B)))
+    np.testing.assert_allclose(X, np.linalg.solve(A, B), rtol=0, atol=1e-12 * max(1.0, np.max(np.abs(X))))
+
+
+@pytest.mark.parametrize("n", [1, 3, 12])
+def test_spd_solve_refuses_indefinite(n):
+    # a matrix with a negative eigenvalue is no mass matrix the "cholesky" solver takes: NaN, never a silent value
+    rng = np.random.default_rng(40 + n)
+    A = _spd(rng, 1, n)[0]
+    A[n - 1, n - 1] = -A[n - 1, n - 1]
+    assert np.min(np.linalg.eigvalsh(A)) < 0
+    assert np.all(np.isnan(np.asarray(la.spd_solve(jnp.asarray(A), jnp.ones(n)))))
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 6, 8])
@@ -110,3 +122,26 @@ def test_entries_path_matches_array_path(n):
     np.testing.assert_allclose(
         np.asarray(a), np.linalg.solve(np.asarray(Mr), np.asarray(fr)[..., None])[..., 0], atol=1e-11
     )
+
+
+def _chain_closed_form(q, v, g=9.81):
+    # unit masses and rods: M_ij = (N − max(i, j)) cos(θᵢ − θⱼ), and the Euler–Lagrange equations
+    # Σ_j M_ij θ̈ⱼ = −Σ_j (N − max(i, j)) sin(θᵢ − θⱼ) θ̇ⱼ² − g (N − i) sin θᵢ (0-based i, j), derived by hand
+    n = q.shape[-1]
+    i = np.arange(n)
+    c = n - np.maximum(i[:, None], i[None, :])
+    d = q[:, None] - q[None, :]
+    return np.linalg.solve(c * np.cos(d), -(c * np.sin(d)) @ (v * v) - g * (n - i) * np.sin(q))
+
+
+@pytest.mark.parametrize("N", [16, 32])
+def test_chain_accelerations_match_closed_form(N):
+    # the catalog's N-link chain on the array route (autodiff M and f, Gauss–Jordan solve): θ̈ equals the
+    # hand-derived closed form, solved by LAPACK, at random states
+    system = systems.catalog()["chain"](N=N)
+    assert make_problem(system).routed(jnp.zeros(N), jnp.zeros(N), 0.0).route == "arrays"
+    rng = np.random.default_rng(N)
+    q, v = rng.uniform(-np.pi, np.pi, (8, N)), rng.uniform(-2, 2, (8, N))
+    a = np.asarray(jax.jit(jax.vmap(lambda q, v: jl.accelerations(system)(q, v, 0.0)))(q, v))
+    ref = np.stack([_chain_closed_form(*x) for x in zip(q, v)])
+    np.testing.assert_allclose(a, ref, rtol=0, atol=1e-10 * max(1.0, np.max(np.abs(ref))))
