@@ -9,10 +9,11 @@ For each ``N`` in ``4 8 16 32 64`` (or those on the command line), in one proces
 - ``closed``: hand-written ``M_ij = (N − max(i, j)) cos(θᵢ − θⱼ)`` and
   ``f_i = −Σ_j (N − max(i, j)) sin(θᵢ − θⱼ) θ̇ⱼ² − g (N − i) sin θᵢ`` (0-based ``i, j``), then ``jnp.linalg.solve``.
 
-``compile`` is the first call minus a later call (tracing, compiling and the engine's input checks); ``per step``
-is the best of a few later calls divided by the steps. The engine's accelerations are checked against the closed
-form to 1e-10 first. Ratios are against ``naive``, measured side by side in one process: the machine (2 cores) is
-shared with other engineers, so absolute times are noisy and the ratios are the figures to read.
+``compile`` is the first call minus a later call (tracing, compiling and the engine's input checks), wall-clock
+and, in brackets, this process's CPU time, which the other processes on the machine barely change; ``per step`` is
+the best of a few later calls divided by the steps. The engine's accelerations are checked against the closed form
+to 1e-10 first. Ratios are against ``naive``, measured side by side in one process: the machine (2 cores) is shared
+with other engineers, so absolute times are noisy and the ratios are the figures to read.
 
 The LAPACK solve inside ``vmap`` + ``lax.scan`` deadlocks XLA:CPU on 2 cores (``/work/shared/notes-jax-cpu.md``),
 so this script sets ``--xla_cpu_enable_concurrency_optimized_scheduler=false`` before importing JAX: the naive and
@@ -101,16 +102,18 @@ def rk4_run(eom, steps):
 
 
 def timed(call):
-    """``(first, best)``: the first call's time (compile included) and the best of ``REPEATS`` later calls."""
-    t0 = time.perf_counter()
+    """``(compile, compile_cpu, best)``: the first call's time beyond a later call's, in wall-clock and in this
+    process's CPU time (which other processes on the machine barely change), and the best of ``REPEATS`` later
+    calls (wall-clock)."""
+    t0, c0 = time.perf_counter(), time.process_time()
     jax.block_until_ready(call())
-    first = time.perf_counter() - t0
-    best = np.inf
+    first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
+    best = best_cpu = np.inf
     for _ in range(REPEATS):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(call())
-        best = min(best, time.perf_counter() - t0)
-    return first, best
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
+    return first - best, first_cpu - best_cpu, best
 
 
 def bench(N: int) -> dict:
@@ -138,8 +141,8 @@ def bench(N: int) -> dict:
         routes[name] = lambda run=run: run(q0, v0)[0]
     finals = {}
     for name, call in routes.items():
-        first, best = timed(call)
-        out[name] = (first - best, best / steps)
+        compile_wall, compile_cpu, best = timed(call)
+        out[name] = (compile_wall, compile_cpu, best / steps)
         finals[name] = np.asarray(call()).reshape(BATCH, N)
     # the three routes integrate the same motion: final angles agree far below the RK4 error
     out["spread"] = max(float(np.max(np.abs(finals[k] - finals["closed"]))) for k in ("engine", "naive"))
@@ -150,7 +153,7 @@ def main(Ns):
     print(f"N-link chain, batch {BATCH}, RK4 dt = {DT}, float64, final state only; jax {jax.__version__}")
     print("machine shared with other engineers (2 cores): read the ratios, measured in one process")
     head = (
-        f"{'N':>3} {'steps':>5} | {'compile s: engine':>17} {'naive':>6} {'closed':>6} | "
+        f"{'N':>3} {'steps':>5} | {'compile s (cpu s): engine':>25} {'naive':>13} {'closed':>13} | "
         f"{'ms/step: engine':>15} {'naive':>7} {'closed':>7} | {'engine/naive':>12} {'closed/naive':>12} | "
         f"{'|a−a_closed|':>12} {'|Δq final|':>10}"
     )
@@ -158,9 +161,10 @@ def main(Ns):
     print("-" * len(head))
     for N in Ns:
         r = bench(N)
-        (ce, se), (cn, sn), (cc, sc) = r["engine"], r["naive"], r["closed"]
+        (ce, pe, se), (cn, pn, sn), (cc, pc, sc) = r["engine"], r["naive"], r["closed"]
         print(
-            f"{N:>3} {r['steps']:>5} | {ce:>17.2f} {cn:>6.2f} {cc:>6.2f} | "
+            f"{N:>3} {r['steps']:>5} | {f'{ce:.2f} ({pe:.2f})':>25} {f'{cn:.2f} ({pn:.2f})':>13} "
+            f"{f'{cc:.2f} ({pc:.2f})':>13} | "
             f"{1e3 * se:>15.3f} {1e3 * sn:>7.3f} {1e3 * sc:>7.3f} | {se / sn:>12.2f} {sc / sn:>12.2f} | "
             f"{r['err']:>12.1e} {r['spread']:>10.1e}",
             flush=True,

@@ -20,8 +20,9 @@ import jax.numpy as jnp
 from jax import lax
 
 _UNROLL = 8
-# pivots per iteration of the Gauss–Jordan loop: fewer loop trips for a slightly larger body (measured on the
-# N-link chain at N = 32: 4 pivots per trip cut the solve's time by a quarter against 1, 8 gave no more)
+# pivots per trip of the Gauss–Jordan loop: fewer loop trips for a larger body. Measured on the N-link chain at
+# N = 32 (CPU time): 4 pivots per trip cut the solve's time by 30 % against 1; 8 gained less than 10 % more at N = 32,
+# nothing at N = 64, and compiled a third longer.
 _GJ_UNROLL = 4
 
 
@@ -80,9 +81,11 @@ def spd_solve(A: jax.Array, b: jax.Array) -> jax.Array:
     loop instead of a factorization plus two substitutions. It does ``n²(n + k)`` multiply-adds against
     ``n³/3 + 2n²k``, but in a fixed-shape loop the trailing-submatrix savings cannot be had without masking.
     Measured on the ``N``-link chain (batch 256, RK4, ``benchmarks/bench_chain.py``): the unrolled Cholesky
-    it replaced for ``n ≤ 8`` compiled 2–3× longer and ran no faster; the blocked one for larger ``n`` compiled
-    in 16 s at ``N = 16``; a fully unrolled right-looking Cholesky on shrinking static slices compiled in 28 s
-    of CPU time at ``N = 32`` and ran slower.
+    it replaced for ``n ≤ 8`` compiled 2.5–3.5× longer and ran 1.6–1.8× slower; the blocked one for larger ``n``
+    compiled in 16 s at ``N = 16`` (wall-clock, shared machine). Also tried and slower: a fully unrolled
+    right-looking Cholesky on shrinking static slices (28 s of CPU time to compile at ``N = 32``), blocked
+    Gauss–Jordan with rank-8 updates (as outer products or batched matrix products), and Gaussian elimination
+    on shrinking static blocks with a blocked back substitution.
     """
     n = A.shape[-1]
     vec = b.ndim == 1
