@@ -10,8 +10,8 @@ on the double pendulum by angles (unit masses and rods, ``g = 9.81``), float64.
    its ``ok`` flag: the error is measured. (On jaxlagrange at 3c9bfb0 the flag of ``order=4 | 6`` is also raised on
    converged steps: the Newton test's scale ``|q| + h|q̇|`` turns negative on the backward substep, ``h < 0``.)
 
-    python benchmarks/bench_variational.py            # about 2 minutes on 2 shared cores
-    python benchmarks/bench_variational.py --quick    # batch 256, 200 steps, fewer dt
+    python benchmarks/bench_variational.py            # 5 to 10 minutes on 2 shared cores
+    python benchmarks/bench_variational.py --quick    # batch 256, 200 steps, fewer dt: about 2 minutes
 
 The machine these figures come from is shared: absolute times move by tens of percent between runs, the ratios
 measured side by side in one process by a few percent.
