@@ -119,7 +119,8 @@ def check_output_size(batch: int, saves: int, n: int, m: int, dtype, limit, save
         per_save = batch * (2 * n + m) * itemsize
         fit = max(1, int(limit // max(per_save, 1)))
         raise ValueError(
-            f"the output would take {_size(need)} ({batch} trajectories × {saves} saved states × {2 * n + m} "
+            f"the output would take {_size(need)} ({batch} trajector{'y' if batch == 1 else 'ies'} × {saves} saved "
+            f"states × {2 * n + m} "
             f"values × {itemsize} bytes), more than the limit of {_size(limit)}: save fewer states with "
             f"save_every (at most {fit} saves fit, e.g. save_every={save_every * math.ceil(saves / fit)} or a "
             "divisor of steps near it), or raise max_output_bytes"

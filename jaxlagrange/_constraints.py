@@ -140,11 +140,20 @@ def constraint_tolerance(dtype) -> float:
     return float(1e4 * jnp.finfo(dtype).eps)
 
 
+def drift_tolerance(dtype) -> float:
+    """How far off ``C = 0`` a state may drift during a run before the run is flagged, relative to ``max(1, |q|)``:
+    ``max(10⁴ ε, √ε / 100)``, i.e. 1.5e-10 in float64 and 1e-3 in float32. Looser than ``constraint_tolerance``:
+    after one projection step a coarse step leaves a residual above rounding (1.6e-11 for the Cartesian pendulum
+    at dt = 0.05) that is still an accurate run; what must be caught is a projection that no longer converges."""
+    eps = float(jnp.finfo(dtype).eps)
+    return max(1e4 * eps, eps**0.5 / 100)
+
+
 def on_surface(problem: Problem, q, t):
-    """Whether ``C(q, t) = 0`` holds to ``constraint_tolerance`` (``True`` without holonomic constraints)."""
+    """Whether ``C(q, t) = 0`` holds to ``drift_tolerance`` (``True`` without holonomic constraints)."""
     if problem.constraints is None:
         return jnp.ones((), bool)
     q = jnp.stack(q) if isinstance(q, tuple) else q
     c = jnp.asarray(problem.constraints(q, t), q.dtype)
     scale = jnp.maximum(1.0, jnp.max(jnp.abs(q)))
-    return jnp.max(jnp.abs(c)) <= constraint_tolerance(q.dtype) * scale
+    return jnp.max(jnp.abs(c)) <= drift_tolerance(q.dtype) * scale

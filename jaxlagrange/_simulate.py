@@ -330,7 +330,8 @@ def simulate(
       fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
         polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
         float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 on a CPU; ``False``: off.
+        for the whole batch. ``None`` (default): on for float64 on a CPU when the call is not itself traced (under
+        an outer ``jit``/``vmap``, as in ``jl.fit`` and ``jl.sweep``, pass ``True`` to have it); ``False``: off.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -363,12 +364,14 @@ def simulate(
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_initial_state(problem, qf, vf, t0)
+    traced = is_tracer(qf, vf, t0, dt)
     if fast_math is None:
-        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu"
+        # Not when simulate is itself traced (inside jit, vmap, jl.fit, jl.sweep): under an outer vmap the exact
+        # redo's cond becomes a select that runs both paths at every step, slower than the exact path alone.
+        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu" and not traced
     problem = problem.replace(fast_math=bool(fast_math))
 
     meter = as_progress_meter(progress)
-    traced = is_tracer(qf, vf, t0, dt)
     chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
     per = near_divisor(n_saves, max(1, n_saves // chunks))
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])

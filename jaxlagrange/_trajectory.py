@@ -46,7 +46,7 @@ def raise_if_failed(traj: Trajectory) -> Trajectory:
         where = f"element {i[0] if len(i) == 1 else i}" if ok.ndim else "the trajectory"
         shown.append(f"{where} by t = {t[s]:.6g} (saved index {s})")
     more = f", and {len(bad) - 5} more" if len(bad) > 5 else ""
-    first = float(t[int(np.min(np.where(ok, np.iinfo(np.int64).max, at)))])
+    first = float(t[int(np.min(at[~ok]))])
     raise SimulationError(
         f"{len(bad)} of {max(ok.size, 1)} trajectories failed (non-finite state, singular mass matrix, "
         f"unconverged step or constraint drift), the first by t = {first:.6g}: {'; '.join(shown)}{more}. "

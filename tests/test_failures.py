@@ -28,7 +28,8 @@ def test_stiff_batch_flags_exactly_the_diverged_elements():
         bad = ~np.isfinite(np.asarray(tr.q[i, :, 0])) | ~np.isfinite(np.asarray(tr.qdot[i, :, 0]))
         assert tr.failed_at[i] == np.flatnonzero(bad)[0]  # the first saved non-finite state
     assert tr.failed_at[0] == -1
-    with pytest.raises(jl.SimulationError, match=r"3 of 4 trajectories failed.*element 1 by t = "):
+    first = min(float(tr.t[int(tr.failed_at[i])]) for i in (1, 2, 3))
+    with pytest.raises(jl.SimulationError, match=rf"3 of 4 trajectories failed.*the first by t = {first:.6g}:"):
         jl.raise_if_failed(tr)
     assert jl.raise_if_failed(tr._replace(ok=tr.ok[:1], failed_at=tr.failed_at[:1])) is not None
 
@@ -164,3 +165,15 @@ def test_sweep_refuses_what_simulate_refuses():
         jl.sweep(model, jnp.array([1.0, 0.0]), jnp.ones(1), jnp.zeros(1), dt=0.1, steps=2)
     with pytest.raises(ValueError, match="non-finite"):
         jl.sweep(model, jnp.ones(2), jnp.array([jnp.nan]), jnp.zeros(1), dt=0.1, steps=2)
+
+
+def test_coarse_projected_run_is_not_flagged():
+    # the Cartesian pendulum at a coarse dt = 0.05: one projection step leaves |C| ~ 1e-11 (above rounding, far
+    # below any drift); the run is accurate (the rod length holds to 1e-10) and must not be flagged
+    from jaxlagrange import systems
+
+    pc = systems.catalog()["plane_pendulum_cartesian"]()
+    tr = jl.simulate(pc, pc.q0, pc.qdot0, dt=0.05, steps=400)
+    assert bool(tr.ok)
+    l = float(pc.params["l"]) if "l" in pc.params else 1.0
+    assert np.max(np.abs(np.sum(np.asarray(tr.q) ** 2, axis=-1) - l**2)) < 1e-9

@@ -57,6 +57,7 @@ def test_measured_order(order, dts, tol):
             method=jl.Variational(order=order, newton_iters=8),
         )
         errs.append(np.max(np.abs(np.concatenate([tr.q[-1], tr.qdot[-1]]) - ref)))
+        assert bool(tr.ok)  # the backward substep (γ < 0) converges like the others and is not flagged
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     print(f"Variational(order={order}): errors {errs}, fitted order {slope:.3f}")
     assert abs(slope - order) < tol

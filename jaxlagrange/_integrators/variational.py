@@ -132,7 +132,8 @@ class Variational(AbstractIntegrator):
                 dq = Air + AiB @ dlam
                 q1 = q1 - dq
                 lam = lam + dlam
-        scale = jnp.max(jnp.abs(q1)) + h * jnp.max(jnp.abs(v)) + jnp.finfo(q.dtype).tiny
+        # |h|: h < 0 in the backward substep of a composition
+        scale = jnp.max(jnp.abs(q1)) + jnp.abs(h) * jnp.max(jnp.abs(v)) + jnp.finfo(q.dtype).tiny
         converged = jnp.max(jnp.abs(dq)) <= jnp.sqrt(jnp.finfo(q.dtype).eps) * scale
 
         p1 = d_terms(q1)[1]
