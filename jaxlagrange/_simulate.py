@@ -19,9 +19,9 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import (
     check_dt,
-    check_initial_state,
     check_output_size,
     check_save_every,
+    check_state,
     check_states,
     check_steps,
     check_structure,
@@ -363,7 +363,7 @@ def simulate(
     n_saves = steps // save_every
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
-        check_initial_state(problem, qf, vf, t0)
+        check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt)
     if fast_math is None:
         # Not when simulate is itself traced (inside jit, vmap, jl.fit, jl.sweep): under an outer vmap the exact

@@ -94,6 +94,7 @@ def sweep(
       dt, steps, t0: as in ``jl.simulate``. simulate_options: ``method``, ``constraints``, ``forces``,
         ``save_every``, ... passed on to ``jl.simulate`` (they must be hashable).
       devices: the devices to shard over; default ``jax.devices()``, i.e. every local device on one host.
+        Each run uses XLA's own ``sin``/``cos`` unless ``fast_math=True`` is passed (see ``jl.simulate``).
 
     Returns:
       ``Trajectory(t (S,), q (P, S, n), qdot (P, S, n), multipliers (P, S, m) or None)``; ``q``, ``qdot`` and
