@@ -56,10 +56,12 @@ class Problem:
         return self.constraints is not None or self.velocity_constraints is not None
 
     def routed(self, q, qdot, t) -> Problem:
-        """This problem with its route decided for states shaped like ``q``; a no-op once decided."""
+        """This problem with its route decided for states shaped like ``q``; a no-op once decided. ``fast_math``
+        stays on only where it can pay: on the entry route, for a Lagrangian that calls ``sin`` or ``cos``."""
         if self.route != "auto":
             return self
-        return dataclasses.replace(self, route=_choose_route(self, q, qdot, t))
+        route, trig = _choose_route(self, q, qdot, t)
+        return dataclasses.replace(self, route=route, fast_math=self.fast_math and route == "entries" and trig)
 
     def replace(self, **changes) -> Problem:
         return dataclasses.replace(self, **changes)
@@ -112,9 +114,22 @@ def jaxpr_size(jaxpr) -> int:
     return k
 
 
-def _choose_route(problem: Problem, q, qdot, t) -> str:
+def _primitives(jaxpr) -> set:
+    """The names of the primitives of a jaxpr, calls included."""
+    out = set()
+    for eqn in jaxpr.eqns:
+        out.add(eqn.primitive.name)
+        sub = eqn.params.get("jaxpr")
+        if isinstance(sub, jax.extend.core.ClosedJaxpr):
+            out |= _primitives(sub.jaxpr)
+    return out
+
+
+def _choose_route(problem: Problem, q, qdot, t) -> tuple[str, bool]:
+    """``(route, whether L calls sin or cos)``."""
     n = q.shape[-1]
     if n > _ENTRIES_MAX:
-        return "arrays"
-    size = jaxpr_size(jax.make_jaxpr(problem.lagrangian)(q, qdot, as_time(t, q)).jaxpr)
-    return "entries" if size * n * (n + 3) // 2 <= _ENTRIES_BUDGET else "arrays"
+        return "arrays", False
+    jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, as_time(t, q)).jaxpr
+    route = "entries" if jaxpr_size(jaxpr) * n * (n + 3) // 2 <= _ENTRIES_BUDGET else "arrays"
+    return route, bool(_primitives(jaxpr) & {"sin", "cos"})

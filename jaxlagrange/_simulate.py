@@ -27,6 +27,7 @@ from ._checks import (
     check_structure,
     check_time,
 )
+from ._constraints import on_surface
 from ._integrators import get_integrator
 from ._motion import solve
 from ._problem import Problem, make_problem
@@ -168,8 +169,14 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
         step = jax.checkpoint(step)
 
     def save(carry, _):
-        carry = _scan_steps(step, carry, save_every, chunk)
-        return carry, observe(carry[1])
+        k, s, failed = _scan_steps(step, carry, save_every, chunk)
+        q, v = observe(s)
+        if problem.constraints is not None:
+            # the constraint drift is checked at every save (once per save, not per step: the drift of a
+            # projecting integrator does not come and go between saves)
+            held = jax.vmap(lambda x: on_surface(problem, x, t0 + k * dt))(q)
+            failed = jnp.where((failed < 0) & ~held, k, failed)
+        return (k, s, failed), (q, v)
 
     (k, state, failed), (qs, vs) = _scan_saves(save, (k0, state, failed), n_saves, block)
     if entrywise:

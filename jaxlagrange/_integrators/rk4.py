@@ -7,7 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .._constraints import on_surface, project_state
+from .._constraints import project_state
 from .._motion import solve
 from .base import AbstractIntegrator
 
@@ -20,7 +20,7 @@ class RK4(AbstractIntegrator):
     the state is projected back onto ``C = 0`` and ``J q̇ + ∂C/∂t = 0`` (``project_iters`` mass-weighted Newton
     steps on the positions, then the exact velocity projection, velocity constraints ``D = 0`` included).
     ``project_iters=0`` turns projection off, and the constraint error then grows as ``O(dt⁴)`` per unit time.
-    A step is flagged (``ok = False``) when the projected state is still off ``C = 0`` by more than the tolerance.
+    (``simulate`` flags a run whose saved states drift off ``C = 0`` beyond ``_constraints.drift_tolerance``.)
     """
 
     # One Newton step suffices: after an RK4 step the residual is O(dt⁵), and Newton squares it to rounding.
@@ -53,11 +53,9 @@ class RK4(AbstractIntegrator):
         k4q, k4v = axpy(v, dt, k3v), a(axpy(q, dt, k3q), axpy(v, dt, k3v), t + dt)
         q = rk_sum(q, k1q, k2q, k3q, k4q)
         v = rk_sum(v, k1v, k2v, k3v, k4v)
-        ok = jnp.ones((), bool)
         if problem.constrained and self.project_iters > 0:
             q, v = project_state(problem, q, v, t + dt, self.project_iters)
-            ok = on_surface(problem, q, t + dt)
-        return (q, v), ok
+        return (q, v), jnp.ones((), bool)
 
     def observe(self, problem, state):
         return state

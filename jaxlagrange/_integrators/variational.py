@@ -7,7 +7,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .._constraints import constraint_terms, on_surface
+from .._constraints import constraint_terms
 from .._dynamics import mass
 from .._linalg import lu_solve, solve
 from .._motion import solve as solve_motion
@@ -58,7 +58,7 @@ class Variational(AbstractIntegrator):
 
     A step is flagged (``ok = False``) when the last Newton correction is still above ``√ε`` relative to the
     step's displacement scale ``|q| + h|q̇|`` (the iteration did not converge: ``dt`` too large for the system's
-    time scales, or a mass matrix turning singular), or when the new state is off ``C = 0``.
+    time scales, or a mass matrix turning singular); ``simulate`` also flags saved states off ``C = 0``.
     """
 
     order: int = 2
@@ -148,7 +148,7 @@ class Variational(AbstractIntegrator):
             S = J1 @ MJt
             v1 = v1 - MJt @ solve(0.5 * (S + S.T), cd, problem.solver)
             p1 = _momenta(problem, q1, v1, t1)
-        return (q1, v1, p1), converged & on_surface(problem, q1, t1)
+        return (q1, v1, p1), converged
 
 
 def _momenta(problem, q, qdot, t):
