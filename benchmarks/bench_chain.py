@@ -37,6 +37,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+import routes  # noqa: E402  (benchmarks/ is this script's folder, first on sys.path)
 
 import jaxlagrange as jl  # noqa: E402
 from jaxlagrange import systems  # noqa: E402
@@ -81,24 +82,9 @@ def naive_accelerations(L):
 
 
 def rk4_run(eom, steps):
-    """Classical RK4 (as ``jl.RK4``) in ``lax.scan`` over the steps, vmapped over the batch, final state only."""
-
-    def one(q, v):
-        def body(carry, k):
-            q, v = carry
-            t = k * DT
-            h = 0.5 * DT
-            a1 = eom(q, v, t)
-            a2 = eom(q + h * v, v + h * a1, t + h)
-            a3 = eom(q + h * (v + h * a1), v + h * a2, t + h)
-            a4 = eom(q + DT * (v + h * a2), v + DT * a3, t + DT)
-            q = q + (DT / 6) * (v + 2 * (v + h * a1) + 2 * (v + h * a2) + (v + DT * a3))
-            v = v + (DT / 6) * (a1 + 2 * a2 + 2 * a3 + a4)
-            return (q, v), None
-
-        return jax.lax.scan(body, (q, v), jnp.arange(steps))[0]
-
-    return jax.jit(jax.vmap(one))
+    """Classical RK4 (as ``jl.RK4``) in ``lax.scan`` over the steps, vmapped over the batch, final state only: the
+    hand-written route of ``routes.py``."""
+    return routes.hand_route(eom, DT, steps)
 
 
 def timed(call):
