@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -20,9 +21,34 @@ from ._pytree import is_tracer
 
 def solve(problem: Problem, q, qdot, t):
     """``(q̈, λ)``: the accelerations and the multipliers (``None`` without constraints)."""
+    if problem.staged:
+        return _staged(problem, q, qdot, t)
     if not problem.constrained:
         return el_accelerations(problem, q, qdot, t), None
     return constrained_accelerations(problem, q, qdot, t)
+
+
+def _staged(problem: Problem, q, qdot, t):
+    """``solve`` as its own compiled unit: the body of a ``lax.cond`` on ``t`` being finite (NaN otherwise, which
+    the caller flags as a failed step).
+
+    Why: on the entry route one step of a batch is one large elementwise program, and XLA:CPU's loop fusion
+    duplicates shared producers into each consumer fusion, so that every output of an RK4 step recomputed the
+    earlier stages (the double pendulum's step evaluated 55 ``sincos`` instead of 12). A conditional's outputs are
+    materialized, so each evaluation of ``q̈`` is computed once; measured on the double pendulum, batch 8192: 1.6×
+    the steps per second. (``lax.optimization_barrier`` does not do this: XLA:CPU removes it before fusion.) The
+    predicate is a runtime value, so that XLA keeps the conditional; under ``vmap`` ``t`` is the same for the whole
+    batch and the conditional stays one.
+    """
+    inner = problem.replace(staged=False)
+
+    def run():
+        return solve(inner, q, qdot, t)
+
+    def refuse():
+        return jax.tree_util.tree_map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), jax.eval_shape(run))
+
+    return jax.lax.cond(jnp.isfinite(t), run, refuse)
 
 
 def _refuse_nan(name: str, problem: Problem, out, q, qdot, t):

@@ -13,6 +13,9 @@ The problem also carries the two choices of how its equations ``M q̈ = f (+ J�
   loop at run time, for small programs) or ``"arrays"`` (``_dynamics.py``: compile time grows slowly with ``n``).
   It is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
 
+and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` for large batches on the entry
+route) makes every evaluation of ``q̈`` its own compiled unit (see ``_motion.solve``).
+
 A ``Problem`` is a pytree: array leaves inside the callables are data, so a new parameter value never recompiles.
 """
 
@@ -41,7 +44,8 @@ _ENTRIES_BUDGET = 400
 class Problem:
     """``L(q, q̇, t)`` with holonomic constraints ``C(q, t)``, forces ``Q(q, q̇, t)``, velocity constraints
     ``D(q, q̇, t)`` (each may be ``None``), the linear ``solver``, the ``route`` (``"auto"`` until ``routed``) and
-    whether the entry route evaluates ``sin``/``cos`` with the plain-``jnp`` polynomials of ``_fastmath``."""
+    whether the entry route evaluates ``sin``/``cos`` with the plain-``jnp`` polynomials of ``_fastmath``, and
+    whether each evaluation of ``q̈`` is compiled as its own unit (``staged``)."""
 
     lagrangian: Callable
     constraints: Callable | None = None
@@ -50,6 +54,7 @@ class Problem:
     solver: str = dataclasses.field(default="cholesky", metadata={"static": True})
     route: str = dataclasses.field(default="auto", metadata={"static": True})
     fast_math: bool = dataclasses.field(default=False, metadata={"static": True})
+    staged: bool = dataclasses.field(default=False, metadata={"static": True})
 
     @property
     def constrained(self) -> bool:

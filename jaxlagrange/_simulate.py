@@ -138,6 +138,10 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
     entrywise = fast and integrator.entrywise
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
+        # and each evaluation of q̈ is compiled as its own unit (``_motion._staged``): on the double pendulum, 1.5×
+        # the steps per second at batch 4096 (1.1× for one trajectory). Not on the (B, n) layout, where it cost
+        # 6–18 % (exact sin/cos, float32, the constrained Cartesian pendulum).
+        problem = problem.replace(staged=True)
     exact = problem.replace(fast_math=False)
 
     def observe(s):

@@ -56,3 +56,19 @@ def test_gradient_through_the_fast_loop():
 
     h = 1e-6
     np.testing.assert_allclose(jax.grad(f)(1.1), (f(1.1 + h) - f(1.1 - h)) / (2 * h), rtol=1e-6)
+
+
+def test_staged_evaluation_is_the_same_equations():
+    # the staged q̈ (``_motion._staged``: a conditional that is only a compilation boundary) is the closed form's
+    # at a finite t, and NaN (a flagged step) at a non-finite one
+    from jaxlagrange._motion import solve
+    from jaxlagrange._problem import make_problem
+
+    problem = make_problem(double_pendulum, None, None, None, "cholesky")
+    q, v = jnp.array([0.7, -1.2]), jnp.array([0.3, 0.9])
+    problem = problem.routed(q, v, jnp.zeros(())).replace(staged=True, fast_math=True)
+    a, lam = jax.jit(lambda q, v, t: solve(problem, q, v, t))(q, v, jnp.asarray(0.5))
+    assert lam is None
+    np.testing.assert_allclose(a, double_pendulum_eom(q, v), rtol=1e-13)
+    bad, _ = jax.jit(lambda q, v, t: solve(problem, q, v, t))(q, v, jnp.asarray(jnp.nan))
+    assert np.isnan(np.asarray(bad)).all()
