@@ -35,3 +35,23 @@ def combine(data: list, static: tuple) -> Any:
 def is_tracer(*xs: Any) -> bool:
     """True when any leaf of ``xs`` is an abstract tracer (value checks must then be skipped)."""
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
+
+
+def is_batched(*xs: Any) -> bool:
+    """True when a leaf of ``xs`` is a ``vmap`` tracer, or a ``jvp``/``linearize`` tracer whose primal is one:
+    values that an outer ``vmap`` batches (a ``jvp`` tangent batched by ``jacfwd`` does not count)."""
+    # JAX has no public way to ask; the private class is looked up defensively, and without it nothing counts
+    # as batched (the callers then only lose speed, never correctness)
+    try:
+        from jax._src.interpreters.batching import BatchTracer
+    except ImportError:  # pragma: no cover
+        return False
+
+    def batched(x) -> bool:
+        while isinstance(x, jax.core.Tracer):
+            if isinstance(x, BatchTracer):
+                return True
+            x = getattr(x, "primal", None)
+        return False
+
+    return any(batched(leaf) for leaf in jax.tree_util.tree_leaves(xs))

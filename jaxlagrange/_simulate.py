@@ -32,7 +32,7 @@ from ._integrators import get_integrator
 from ._motion import solve
 from ._problem import Problem, make_problem
 from ._progress import NoProgressMeter, as_progress_meter
-from ._pytree import combine, is_tracer, partition
+from ._pytree import combine, is_batched, is_tracer, partition
 from ._trajectory import Trajectory
 
 __all__ = ["simulate"]
@@ -341,8 +341,9 @@ def simulate(
       fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
         polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
         float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 on a CPU when the call is not itself traced (under
-        an outer ``jit``/``vmap``, as in ``jl.fit`` and ``jl.sweep``, pass ``True`` to have it); ``False``: off.
+        for the whole batch. ``None`` (default): on for float64 on a CPU, also under ``jit``, ``grad`` and ``jvp``,
+        but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass ``True`` to have it there);
+        ``False``: off.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -376,10 +377,12 @@ def simulate(
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt)
+    batched = is_batched(qf, vf, t0, dt, problem)
     if fast_math is None:
-        # Not when simulate is itself traced (inside jit, vmap, jl.fit, jl.sweep): under an outer vmap the exact
-        # redo's cond becomes a select that runs both paths at every step, slower than the exact path alone.
-        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu" and not traced
+        # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
+        # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
+        # predicate stays unbatched) it pays: the double pendulum's gradient costs 3.5× less.
+        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu" and not batched
     problem = problem.replace(fast_math=bool(fast_math))
 
     meter = as_progress_meter(progress)
@@ -392,7 +395,7 @@ def simulate(
     # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
     # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
     # trajectory's last bits would depend on the batch size and on the split over devices.
-    per = _LANES if problem.fast_math and not traced else 1
+    per = _LANES if problem.fast_math and not batched else 1
     unit = per * (1 if mesh is None else mesh.size)
     B_run = -(-B // unit) * unit
     qf, vf = _pad(qf, B_run), _pad(vf, B_run)

@@ -51,6 +51,9 @@ def _sweep_run(leaves, q0, qdot0, t0, dt, *, model, mesh, steps, shared, options
     opts = dict(options)
     spec = PartitionSpec(_AXIS)
 
+    # the runs are vmapped over the parameter values, which L may hide in a closure: simulate could not tell
+    opts.setdefault("fast_math", False)
+
     def one(leaves, q, v):
         L = model(jax.tree_util.tree_unflatten(treedef, leaves))
         tr = simulate(L, q, v, dt=dt, steps=steps, t0=t0, check=False, **opts)
