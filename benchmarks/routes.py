@@ -29,6 +29,26 @@ def double_pendulum_lagrangian(q, qdot, t):
     return w1**2 + 0.5 * w2**2 + jnp.cos(th1 - th2) * w1 * w2 + 2 * G * jnp.cos(th1) + G * jnp.cos(th2)
 
 
+def double_pendulum_lagrangian_p(p):
+    """``double_pendulum_lagrangian`` with ``g = p[0]`` and the second bob's mass ``m₂ = p[1]`` (unit first mass and
+    rods): ``L = ½(1 + m₂) θ̇₁² + ½ m₂ θ̇₂² + m₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂ + (1 + m₂) g cos θ₁
+    + m₂ g cos θ₂``; at ``p = (G, 1)`` it is ``double_pendulum_lagrangian``."""
+    g, m2 = p[0], p[1]
+
+    def L(q, qdot, t):
+        th1, th2 = q[0], q[1]
+        w1, w2 = qdot[0], qdot[1]
+        return (
+            0.5 * (1 + m2) * w1**2
+            + 0.5 * m2 * w2**2
+            + m2 * jnp.cos(th1 - th2) * w1 * w2
+            + (1 + m2) * g * jnp.cos(th1)
+            + m2 * g * jnp.cos(th2)
+        )
+
+    return L
+
+
 def double_pendulum_eom(q, qdot, t):
     """Closed-form ``(θ̈₁, θ̈₂)`` of ``double_pendulum_lagrangian``, as a physicist would hand-write it."""
     th1, th2 = q[0], q[1]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import functools
 import importlib.util
 import json
 import math
@@ -29,6 +30,9 @@ sys.path.insert(0, HERE)
 import jax
 
 jax.config.update("jax_enable_x64", True)
+# one CPU device per core, as the README tells a library user to do (before any computation): jl.simulate then
+# splits a large batch over the cores; ``JL_BENCH_DEVICES=1`` runs everything on one device
+jax.config.update("jax_num_cpu_devices", int(os.environ.get("JL_BENCH_DEVICES", os.cpu_count() or 1)))
 
 import jax.numpy as jnp
 import numpy as np
@@ -164,8 +168,9 @@ def main():
     hand = R.hand_route(R.double_pendulum_eom, DT, S)
     eng = R.engine_route(R.double_pendulum_lagrangian, DT, S)
     eng_nc = R.engine_route(R.double_pendulum_lagrangian, DT, S, check=False)
+    eng_1 = R.engine_route(R.double_pendulum_lagrangian, DT, S, devices=False)
     dfx = R.diffrax_route(R.double_pendulum_eom, DT, S)
-    fns = {"hand": hand, "engine": eng, "engine_nc": eng_nc, "diffrax": dfx}
+    fns = {"hand": hand, "engine": eng, "engine_nc": eng_nc, "engine_1": eng_1, "diffrax": dfx}
     # the lever of issue 13: the same hand-written loop with polynomial sin/cos, in the vmap(scan) layout and on a
     # struct of arrays (the layout whose fusions XLA:CPU vectorizes)
     fns["hand_fast"] = R.hand_route(R.double_pendulum_eom_fast, DT, S)
@@ -183,8 +188,20 @@ def main():
     res = side_by_side(fns, (q0, v0), reps)
     t_hand = res["hand"]["time"]
     table.add(sec, "hand-written EOM, same RK4 (lax.scan + vmap)", msteps(B, S, t_hand), "1.00")
+    n_dev = len(jax.local_devices())
     table.add(
-        sec, "jl.simulate (default value checks)", msteps(B, S, res["engine"]["time"]), f"{res['engine']['ratio']:.2f}"
+        sec,
+        "jl.simulate (default value checks)",
+        msteps(B, S, res["engine"]["time"]),
+        f"{res['engine']['ratio']:.2f}",
+        f"batch split over {n_dev} CPU devices" if n_dev > 1 else "one CPU device",
+    )
+    table.add(
+        sec,
+        "jl.simulate(devices=False): one device",
+        msteps(B, S, res["engine_1"]["time"]),
+        f"{res['engine_1']['ratio']:.2f}",
+        "XLA:CPU still spreads each large fusion over the cores",
     )
     table.add(
         sec, "jl.simulate(check=False)", msteps(B, S, res["engine_nc"]["time"]), f"{res['engine_nc']['ratio']:.2f}"
@@ -238,9 +255,9 @@ def main():
         table.add(sec, "numba routes", "skipped", "", "numba is not installed (pip install numba)")
     targets.append(
         (
-            "13b. engine / hand-written JAX (jnp.sin/cos) ≤ 0.3",
+            "13b. engine / hand-written JAX (jnp.sin/cos, one device) ≤ 0.3",
             res["engine"]["ratio"] <= 0.3,
-            f"{res['engine']['ratio']:.2f}",
+            f"{res['engine']['ratio']:.2f} (engine on one device too: {res['engine_1']['ratio']:.2f})",
         )
     )
     targets.append(
@@ -359,30 +376,55 @@ def main():
     sec = f"reverse mode, double pendulum, batch {B}, {S} steps"
     print(sec)
 
-    def final(q0, v0):
-        tr = jl.simulate(R.double_pendulum_lagrangian, q0, v0, dt=DT, steps=S, save_every=S)
+    def final(q0, v0, **options):
+        tr = jl.simulate(R.double_pendulum_lagrangian, q0, v0, dt=DT, steps=S, save_every=S, **options)
         return jnp.sum(tr.q[:, -1] ** 2) + jnp.sum(tr.qdot[:, -1] ** 2)
 
     def hand_final(q0, v0):
         q, v = R.hand_route(R.double_pendulum_eom, DT, S)(q0, v0)
         return jnp.sum(q**2) + jnp.sum(v**2)
 
-    fwd = jax.jit(final)
-    grad = jax.jit(jax.grad(final, argnums=(0, 1)))
-    hfwd = jax.jit(hand_final)
-    hgrad = jax.jit(jax.grad(hand_final, argnums=(0, 1)))
-    res = side_by_side({"forward": fwd, "grad": grad, "hfwd": hfwd, "hgrad": hgrad}, (q0, v0), reps)
-    g = grad(q0, v0)
+    def final_p(p):
+        # the same loss as a function of two parameters of L (g and the second bob's mass), for forward mode
+        tr = jl.simulate(R.double_pendulum_lagrangian_p(p), q0, v0, dt=DT, steps=S, save_every=S)
+        return jnp.sum(tr.q[:, -1] ** 2) + jnp.sum(tr.qdot[:, -1] ** 2)
+
+    exact = functools.partial(final, fast_math=False)
+    fns = {
+        "forward": jax.jit(final),
+        "grad": jax.jit(jax.grad(final, argnums=(0, 1))),
+        "fwd_exact": jax.jit(exact),
+        "grad_exact": jax.jit(jax.grad(exact, argnums=(0, 1))),
+        "hfwd": jax.jit(hand_final),
+        "hgrad": jax.jit(jax.grad(hand_final, argnums=(0, 1))),
+    }
+    res = side_by_side(fns, (q0, v0), reps)
+    p0 = jnp.array([R.G, 1.0])
+    pfns = {"forward_p": jax.jit(final_p), "jacfwd": jax.jit(jax.jacfwd(final_p))}
+    res_p = side_by_side(pfns, (p0,), reps)
+    g = fns["grad"](q0, v0)
     eps = 1e-6
     dq = jnp.zeros_like(q0).at[0, 0].set(eps)
-    fd = float((fwd(q0 + dq, v0) - fwd(q0 - dq, v0)) / (2 * eps))
-    table.add(sec, "jit(loss of the final state)", f"{res['forward']['time']:.3f} s", "1.00")
+    fd = float((fns["forward"](q0 + dq, v0) - fns["forward"](q0 - dq, v0)) / (2 * eps))
+    J = pfns["jacfwd"](p0)
+    dp = jnp.array([eps, 0.0])
+    fd_p = float((final_p(p0 + dp) - final_p(p0 - dp)) / (2 * eps))
+    table.add(sec, "jit(loss of the final state)", f"{res['forward']['time']:.3f} s", "1.00", "fast sin/cos (default)")
     table.add(
         sec,
         "jit(grad(loss)) w.r.t. (q0, qdot0)",
         f"{res['grad']['time']:.3f} s",
         f"{res['grad']['ratio']:.2f}",
         f"∂/∂q0[0,0] {float(g[0][0, 0]):.6g} vs central difference {fd:.6g}",
+    )
+    r_exact = res["grad_exact"]["time"] / res["fwd_exact"]["time"]
+    table.add(
+        sec,
+        "  … the same with fast_math=False: jit(grad)",
+        f"{res['grad_exact']['time']:.3f} s",
+        f"{res['grad_exact']['ratio']:.2f}",
+        f"{r_exact:.2f}× its forward ({res['fwd_exact']['time']:.3f} s); the default gradient is "
+        f"{res['grad_exact']['time'] / res['grad']['time']:.1f}× faster",
     )
     h_ratio = res["hgrad"]["time"] / res["hfwd"]["time"]
     table.add(
@@ -392,13 +434,23 @@ def main():
         f"{h_ratio:.2f}",
         "the same ratio for the closed form in plain lax.scan",
     )
+    r_fwd = res_p["jacfwd"]["ratio"]
+    table.add(
+        sec,
+        "jit(jacfwd(loss)) w.r.t. 2 parameters of L (forward mode)",
+        f"{res_p['jacfwd']['time']:.3f} s",
+        f"{r_fwd:.2f}",
+        f"vs jit(loss) of the parameters {res_p['forward_p']['time']:.3f} s; ∂/∂g {float(J[0]):.6g} vs central "
+        f"difference {fd_p:.6g}",
+    )
     targets.append(
         (
             "6. gradient ≤ 4× forward",
             res["grad"]["ratio"] <= 4.0,
-            f"{res['grad']['ratio']:.2f} (hand-written EOM: {h_ratio:.2f})",
+            f"{res['grad']['ratio']:.2f} (fast_math=False: {r_exact:.2f}; hand-written EOM: {h_ratio:.2f})",
         )
     )
+    targets.append(("13c. forward mode, 2 parameters ≤ 3× forward", r_fwd <= 3.0, f"{r_fwd:.2f}"))
 
     # 7. float32 vs float64 (the library keeps the dtype of q0) ------------------------------------------------------
     sec = f"float32 vs float64, double pendulum, batch {B}, {S} steps"
