@@ -41,8 +41,10 @@ Two variants, for two callers:
 
 Both are ``jax.custom_jvp`` functions with ``d sin = cos dx``, ``d cos = −sin dx`` evaluated by the same pair, so
 derivatives of every order are exact to rounding and a ``sin``/``cos`` pair of one argument is evaluated once.
-Other dtypes than float64 go to ``jnp.sin``/``jnp.cos``: the split of π/2 and the polynomials are float64 ones.
-(XLA:CPU's float32 ``sin`` is a library call too, about half the cost of float64's; a float32 variant would pay.)
+float32 has its own path (``_fast_pair32``: the reduction in float64, FreeBSD's float kernels in float32, within 1 ulp
+of the correctly rounded value), used when ``jax_enable_x64`` is on (without it float64 does not exist, and float32
+goes to ``jnp.sin``/``jnp.cos``): XLA:CPU's float32 ``sin`` is a library call too, about half the cost of
+float64's. Other dtypes go to ``jnp.sin``/``jnp.cos``.
 """
 
 from __future__ import annotations
@@ -106,36 +108,79 @@ def _kernels(y0, y1):
     return s, c
 
 
-# jit: traced once per shape, so that the many calls of nested jvps (each rule calls the pair again) stage one
-# call each instead of the whole polynomial; XLA inlines the calls, at no cost in the compiled loop
-@jax.jit
-def _fast_pair(x):
-    """The fast path: ``(sin x, cos x)`` for ``|x| ≤ FAST_RANGE``; meaningless beyond, NaN for NaN and ±inf."""
-    a = jnp.abs(x)
-    k, y0, y1 = _reduce(a)
-    s, c = _kernels(y0, y1)
+def _quadrant(x, a, k, s, c, tiny):
+    """``(sin x, cos x)`` from the kernels' ``s, c`` at ``r = a − k π/2``, ``a = |x|``: the quadrant ``k mod 4``
+    swaps and negates the pair, ``sin x = sign(x) sin a``, and below ``tiny`` ``sin x = x``."""
     n = k.astype(jnp.int32)  # k mod 4 picks the quadrant; NaN/huge k convert to anything, s and c are NaN there
     odd = (n & 1) == 1
     sin_a = jnp.where(odd, c, s)
     cos_a = jnp.where(odd, s, c)
     sin_a = jnp.where((n & 2) == 2, -sin_a, sin_a)
     cos_a = jnp.where(((n + 1) & 2) == 2, -cos_a, cos_a)
-    return jnp.where(a < _TINY, x, jnp.copysign(1.0, x) * sin_a), cos_a
+    return jnp.where(a < tiny, x, jnp.copysign(jnp.ones((), x.dtype), x) * sin_a), cos_a
 
 
-def _is_fast(x) -> bool:
-    return jnp.result_type(x) == jnp.float64
+# jit: traced once per shape, so that the many calls of nested jvps (each rule calls the pair again) stage one
+# call each instead of the whole polynomial; XLA inlines the calls, at no cost in the compiled loop
+@jax.jit
+def _fast_pair64(x):
+    """The float64 fast path: ``(sin x, cos x)`` for ``|x| ≤ FAST_RANGE``; meaningless beyond, NaN for NaN, ±inf."""
+    a = jnp.abs(x)
+    k, y0, y1 = _reduce(a)
+    s, c = _kernels(y0, y1)
+    return _quadrant(x, a, k, s, c, _TINY)
+
+
+# FreeBSD msun's float kernels (k_sinf.c, k_cosf.c): sin r ≈ r + r³ (S1 + r² S2 + r⁴ S3 + r⁶ S4), cos r ≈ 1 − r²/2
+# + r⁴ (C1 + r² C2 + r⁴ C3), |error| < 2⁻³⁷ on |r| ≤ π/4 (C0 = −0.4999999973 of k_cosf is taken as −½: 3·10⁻⁹ r²)
+_S1F, _S2F, _S3F, _S4F = -0.166666666416265235595, 0.0083333293858894631756, -0.000198393348360966317347, 2.7183114939898219064e-06
+_C1F, _C2F, _C3F = 0.0416666233237390631894, -0.00138867637746099294692, 2.43904487962774090654e-05
+_TINY32 = 2.0**-12  # below it sin x rounds to x in float32
+
+
+@jax.jit
+def _fast_pair32(x):
+    """The float32 fast path, for ``|x| ≤ FAST_RANGE``: the reduction in float64 (two parts of π/2 leave an error
+    far below float32's), ``r`` carried into float32 as ``r₀ + r₁``, the float kernels in float32 with the tail
+    ``r₁`` folded in as in the float64 kernels. Measured within 0.86 ulp of the exact value (so within 1 ulp of
+    the correctly rounded float32, ``tests/test_fastmath.py``)."""
+    f32 = jnp.float32
+    a = jnp.abs(x)
+    a64 = a.astype(jnp.float64)
+    k = jnp.round(a64 * _INV_PIO2)
+    r64 = (a64 - k * _P1) - k * (_P2 + _P2T)
+    r0 = r64.astype(f32)
+    r1 = (r64 - r0.astype(jnp.float64)).astype(f32)
+    z = r0 * r0
+    s = r0 + (r1 + r0 * z * (f32(_S1F) + z * (f32(_S2F) + z * (f32(_S3F) + z * f32(_S4F)))))
+    hz = f32(0.5) * z
+    w = f32(1.0) - hz
+    c = w + (((f32(1.0) - w) - hz) + (z * z * (f32(_C1F) + z * (f32(_C2F) + z * f32(_C3F))) - r0 * r1))
+    return _quadrant(x, a, k, s, c, _TINY32)
+
+
+def has_fast_path(dtype) -> bool:
+    """Whether ``sin``/``cos`` of this dtype take the polynomial path: float64, and float32 when x64 is on."""
+    dtype = jnp.dtype(dtype)
+    # float32's reduction runs in float64, so float64 must exist (jax_enable_x64, which this library only reads)
+    return dtype == jnp.float64 or (dtype == jnp.float32 and jax.config.jax_enable_x64)
+
+
+def _fast_pair(x):
+    """The fast path of ``x``'s dtype (float64 or float32)."""
+    return _fast_pair64(x) if x.dtype == jnp.float64 else _fast_pair32(x)
 
 
 @jax.custom_jvp
 def sincos_raw(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """``(sin x, cos x)`` by the fast path for float64 ``|x| ≤ FAST_RANGE``; NaN for larger ``|x|``, NaN and ±inf.
 
-    ``x`` any shape; both outputs have its shape and dtype. Non-float64 ``x`` goes to ``jnp.sin``/``jnp.cos``.
+    ``x`` any shape; both outputs have its shape and dtype. float32 has its own kernels (with x64 on); other dtypes
+    go to ``jnp.sin``/``jnp.cos``.
     Derivatives: ``d(sin x) = cos x dx``, ``d(cos x) = −sin x dx``, by this same function (all orders).
     """
     x = jnp.asarray(x)
-    if not _is_fast(x):
+    if not has_fast_path(x.dtype):
         return jnp.sin(x), jnp.cos(x)
     return _raw_pair(x)
 
@@ -156,7 +201,7 @@ def sincos(x: jax.Array) -> tuple[jax.Array, jax.Array]:
     of ``x`` needs it. Derivatives: ``d(sin x) = cos x dx``, ``d(cos x) = −sin x dx``, by this same function.
     """
     x = jnp.asarray(x)
-    if not _is_fast(x):
+    if not has_fast_path(x.dtype):
         return jnp.sin(x), jnp.cos(x)
     s, c = _fast_pair(x)
     outside = ~(jnp.abs(x) <= FAST_RANGE)  # True for NaN too

@@ -235,7 +235,7 @@ def _eval(jaxpr, consts, args, pairs=None):
         if (
             pairs is not None
             and name in _FAST_PAIR
-            and eqn.invars[0].aval.dtype == np.float64
+            and eqn.invars[0].aval.dtype in (np.float64, np.float32)
             and eqn.params.get("accuracy") is None
         ):
             outs = [_map(functools.partial(_fast_trig, pairs, _FAST_PAIR[name]), *invals)]

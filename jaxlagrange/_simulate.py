@@ -28,6 +28,7 @@ from ._checks import (
     check_time,
 )
 from ._constraints import on_surface
+from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
 from ._problem import Problem, make_problem
@@ -341,7 +342,7 @@ def simulate(
       fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
         polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
         float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 on a CPU, also under ``jit``, ``grad`` and ``jvp``,
+        for the whole batch. ``None`` (default): on for float64 (and float32 with x64 on) on a CPU, also under ``jit``, ``grad`` and ``jvp``,
         but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass ``True`` to have it there);
         ``False``: off.
 
@@ -382,7 +383,7 @@ def simulate(
         # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
         # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
         # predicate stays unbatched) it pays: the double pendulum's gradient costs 3.5× less.
-        fast_math = dtype == jnp.float64 and jax.default_backend() == "cpu" and not batched
+        fast_math = has_fast_path(dtype) and jax.default_backend() == "cpu" and not batched
     problem = problem.replace(fast_math=bool(fast_math))
 
     meter = as_progress_meter(progress)

@@ -121,13 +121,44 @@ def test_derivatives_are_the_closed_forms(variant):
     )  # 1 ulp in the pair, half an ulp in the product
 
 
+def test_float32_within_one_ulp_of_the_correctly_rounded_value():
+    # float32 has its own kernels (reduction in float64, FreeBSD's float polynomials in float32). Oracle: NumPy's
+    # float64 sin/cos rounded to float32, i.e. the correctly rounded value to within double rounding; 10⁷ points
+    # over the claimed range (NumPy's own float32 sin is itself up to 1 ulp off this reference)
+    rng = np.random.default_rng(3)
+    n = 2_500_000
+    chunks = [
+        rng.uniform(-np.pi / 4, np.pi / 4, n),
+        rng.uniform(-50, 50, n),
+        rng.uniform(-B, B, n),
+        rng.choice([-1, 1], n) * 10.0 ** rng.uniform(-8, 6, n),
+    ]
+    for x in chunks:
+        x = x.astype(np.float32)
+        x64 = x.astype(np.float64)
+        for variant in (_raw, _safe):
+            s, c = variant(x)
+            assert s.dtype == c.dtype == np.float32
+            for got, ref in ((s, np.sin(x64)), (c, np.cos(x64))):
+                ref = ref.astype(np.float32)
+                ulps = np.abs(np.asarray(got, np.float64) - ref) / np.spacing(np.abs(ref)).astype(np.float64)
+                assert ulps.max() <= 1.0
+    # the special values behave as jnp.sin/jnp.cos: NaN, ±inf, ±0, a float32 subnormal, beyond the range
+    special = jnp.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1e-30, -1e-40, 2e6, -3e7], jnp.float32)
+    s, c = _safe(special)
+    np.testing.assert_array_equal(np.signbit(s), np.signbit(jnp.sin(special)))
+    np.testing.assert_allclose(s, jnp.sin(special), rtol=2e-7, atol=0)
+    np.testing.assert_allclose(c, jnp.cos(special), rtol=2e-7, atol=0)
+
+
 def test_other_dtypes_use_jnp():
-    # float32 (and below) has no fast path: the result is jnp.sin/jnp.cos, bit for bit, in the input's dtype
-    x = jnp.linspace(-10, 10, 101, dtype=jnp.float32)
-    for fast, ref in ((fm.sin, jnp.sin), (fm.cos, jnp.cos), (fm.sin_raw, jnp.sin), (fm.cos_raw, jnp.cos)):
-        y = fast(x)
-        assert y.dtype == jnp.float32
-        np.testing.assert_array_equal(y, ref(x))
+    # float16 and bfloat16 have no fast path: the result is jnp.sin/jnp.cos, bit for bit, in the input's dtype
+    for dtype in (jnp.float16, jnp.bfloat16):
+        x = jnp.linspace(-10, 10, 101, dtype=dtype)
+        for fast, ref in ((fm.sin, jnp.sin), (fm.cos, jnp.cos), (fm.sin_raw, jnp.sin), (fm.cos_raw, jnp.cos)):
+            y = fast(x)
+            assert y.dtype == dtype
+            np.testing.assert_array_equal(y, ref(x))
 
 
 def test_fallback_redoes_the_step_exactly_where_the_fast_path_is_nan():
