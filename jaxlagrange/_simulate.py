@@ -342,9 +342,9 @@ def simulate(
       fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
         polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
         float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 (and float32 with x64 on) on a CPU, also under ``jit``, ``grad`` and ``jvp``,
-        but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass ``True`` to have it there);
-        ``False``: off.
+        for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU, also under
+        ``jit``, ``grad`` and ``jvp``, but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass
+        ``True`` to have it there); ``False``: off.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
