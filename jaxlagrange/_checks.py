@@ -127,20 +127,35 @@ def check_output_size(batch: int, saves: int, n: int, m: int, dtype, limit, save
         )
 
 
+@functools.partial(jax.jit, static_argnames=("static", "part"))
+def _part(data, q, qdot, t, *, static, part):
+    """One part of the problem at one state, as ``check_structure`` traces it: jitted, so that the trace is cached
+    for the same problem and shapes (tracing ``L`` anew cost each ``simulate`` call about 1 ms per part)."""
+    problem = combine(data, static)
+    if part == "lagrangian":
+        return problem.lagrangian(q, qdot, t)
+    if part == "forces":
+        return problem.forces(q, qdot, t)
+    if part == "constraints":
+        return jnp.asarray(problem.constraints(q, t))
+    return jnp.asarray(problem.velocity_constraints(q, qdot, t))
+
+
 def check_structure(problem: Problem, q, qdot, t) -> int:
     """Shapes of ``L``, ``C``, ``Q``, ``D`` at one state ``(n,)``; returns the number of constraint rows ``m``."""
     n = q.shape[-1]
+    data, static = partition(problem)
 
-    def shape_of(name, f, *args):
+    def shape_of(name, part):
         try:
-            out = jax.eval_shape(f, *args)
+            out = _part.trace(data, q, qdot, t, static=static, part=part).out_info
         except (TypeError, IndexError, AttributeError) as e:
             raise ValueError(f"{name} failed on a state of shape ({n},): {type(e).__name__}: {e}") from None
         if not isinstance(out, jax.ShapeDtypeStruct):
             raise ValueError(f"{name} must return one array, got {type(out).__name__}")
         return out
 
-    out = shape_of("the Lagrangian L(q, qdot, t)", problem.lagrangian, q, qdot, t)
+    out = shape_of("the Lagrangian L(q, qdot, t)", "lagrangian")
     if out.shape != ():
         raise ValueError(f"the Lagrangian must return a scalar, but L(q, qdot, t) returned shape {out.shape}")
     if not jnp.issubdtype(out.dtype, jnp.floating):
@@ -148,18 +163,17 @@ def check_structure(problem: Problem, q, qdot, t) -> int:
             f"the Lagrangian must return a real floating-point scalar, but L(q, qdot, t) returned dtype {out.dtype}"
         )
     if problem.forces is not None:
-        f = shape_of("forces Q(q, qdot, t)", problem.forces, q, qdot, t)
+        f = shape_of("forces Q(q, qdot, t)", "forces")
         if f.shape != (n,):
             raise ValueError(f"forces Q(q, qdot, t) must return shape ({n},), got {f.shape}")
     m = 0
     if problem.constraints is not None:
-        c = shape_of("constraints C(q, t)", lambda a, b: jnp.asarray(problem.constraints(a, b)), q, t)
+        c = shape_of("constraints C(q, t)", "constraints")
         if len(c.shape) != 1 or c.shape[0] < 1:
             raise ValueError(f"constraints C(q, t) must return shape (m,) with m >= 1, got {c.shape}")
         m += c.shape[0]
     if problem.velocity_constraints is not None:
-        D = problem.velocity_constraints
-        d = shape_of("velocity_constraints D(q, qdot, t)", lambda a, b, s: jnp.asarray(D(a, b, s)), q, qdot, t)
+        d = shape_of("velocity_constraints D(q, qdot, t)", "velocity_constraints")
         if len(d.shape) != 1 or d.shape[0] < 1:
             raise ValueError(f"velocity_constraints D(q, qdot, t) must return shape (k,) with k >= 1, got {d.shape}")
         m += d.shape[0]
@@ -168,18 +182,79 @@ def check_structure(problem: Problem, q, qdot, t) -> int:
     return m
 
 
+# Up to this size the spectra are first bounded by a plain-jnp LDLᵀ (``_certified``), and LAPACK (on the host)
+# runs only for the states the bound cannot clear: the batched eigvalsh and svd were most of a check's 3–4 ms at
+# batch 4096. Beyond, the bound is too loose to clear anything.
+_CERTIFY_MAX = 6
+# The cleared states have λ_min/λ_max above this: far above the checks' tolerances (~1e-13 relative) and above
+# the rounding of the bound itself (~1e-16 relative).
+_CERTIFY_MIN = 1e-8
+
+
+def _certified(G):
+    """Per matrix of ``G (..., k, k)`` (symmetric): whether ``λ_min / λ_max ≥ _CERTIFY_MIN`` is proved with every
+    eigenvalue positive. With the pivots ``D_j`` of ``G = U D Uᵀ`` all positive, ``G`` is positive definite, and
+    ``λ_min ≥ det G / λ_max^{k−1}`` with ``det G = Π D_j`` and ``λ_max ≤ tr G`` bound the ratio from below by
+    ``Π D_j / (tr G)^k``."""
+    k = G.shape[-1]
+    U = [[None] * k for _ in range(k)]
+    D = []
+    for j in range(k):
+        d = G[..., j, j] - sum((U[j][i] ** 2 * D[i] for i in range(j)), jnp.zeros_like(G[..., j, j]))
+        D.append(d)
+        for r in range(j + 1, k):
+            e = G[..., r, j] - sum((U[r][i] * U[j][i] * D[i] for i in range(j)), jnp.zeros_like(d))
+            U[r][j] = e / d
+    positive = functools.reduce(jnp.logical_and, [d > 0 for d in D])
+    tr = functools.reduce(jnp.add, [G[..., j, j] for j in range(k)])
+    ratio = functools.reduce(jnp.multiply, [d / tr for d in D])
+    return positive & (ratio >= _CERTIFY_MIN)
+
+
 def initial_quantities(problem: Problem, q, qdot, t) -> dict:
-    """What the value checks look at, for states ``(B, n)``: eigenvalues and finiteness of ``M``, and for
-    constraints their values, velocity-level residuals and the singular values of their Jacobian."""
+    """What the value checks look at, for states ``(B, n)``: the mass matrix ``M`` (symmetrized), its finiteness
+    and its eigenvalues, and for constraints their values, velocity-level residuals, their Jacobian ``A`` and its
+    singular values. For ``n ≤ _CERTIFY_MAX`` the spectra are computed only where ``_certified`` cannot clear the
+    state (``"eig_ok"``/``"sv_ok"``; ``spectra`` fills them in on the host)."""
+    n = q.shape[-1]
     M = jax.vmap(lambda a, b: mass(problem, a, b, t))(q, qdot)
     Ms = 0.5 * (M + jnp.swapaxes(M, -1, -2))
-    out = {"eig": jnp.linalg.eigvalsh(Ms), "finite_M": jnp.all(jnp.isfinite(M), axis=(-1, -2))}
+    out = {"M": Ms, "finite_M": jnp.all(jnp.isfinite(M), axis=(-1, -2))}
+    small = n <= _CERTIFY_MAX
+    if small:
+        out["eig_ok"] = _certified(Ms)
+    else:
+        out["eig"] = jnp.linalg.eigvalsh(Ms)
     if problem.constraints is not None:
         out["c"] = jax.vmap(lambda a, b: constraint_terms(problem.constraints, a, b, t)[0])(q, qdot)
     if problem.constrained:
         A, d, _ = jax.vmap(lambda a, b: stacked_terms(problem, a, b, t))(q, qdot)
-        out.update(cdot=d, sv=jnp.linalg.svd(A, compute_uv=False), Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
+        out.update(A=A, cdot=d, Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
+        if small:
+            out["sv_ok"] = _certified(A @ jnp.swapaxes(A, -1, -2))
+        else:
+            out["sv"] = jnp.linalg.svd(A, compute_uv=False)
     return out
+
+
+def spectra(res: dict) -> dict:
+    """``res`` (NumPy) with ``"eig"`` and ``"sv"`` for every state: LAPACK on the states not cleared, and for the
+    cleared ones a stand-in spectrum (all ones) that passes every check, as their true spectrum does."""
+    res = dict(res)
+    for key, ok_key, mat, fn in (
+        ("eig", "eig_ok", "M", lambda X: np.linalg.eigvalsh(X)),
+        ("sv", "sv_ok", "A", lambda X: np.linalg.svd(X, compute_uv=False)),
+    ):
+        if ok_key not in res:
+            continue
+        X, ok = res[mat], res[ok_key]
+        vals = np.ones(X.shape[:-1] if key == "eig" else X.shape[:-2] + (min(X.shape[-2:]),), X.dtype)
+        todo = ~ok & np.all(np.isfinite(X), axis=(-1, -2))
+        if todo.any():
+            vals[todo] = fn(X[todo])
+        vals[~np.all(np.isfinite(X), axis=(-1, -2))] = np.nan
+        res[key] = vals
+    return res
 
 
 @functools.partial(jax.jit, static_argnames=("static",))
@@ -207,7 +282,7 @@ def check_state(problem: Problem, q, qdot, t, *, surface: bool = True) -> None:
     res = _initial_quantities(data, q, qdot, t, static=static)
     if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
         return
-    res = jax.tree_util.tree_map(np.asarray, res)
+    res = spectra(jax.tree_util.tree_map(np.asarray, res))
     check_quantities(problem, res, np.asarray(q), np.asarray(qdot), q.shape[-1], surface=surface)
 
 
