@@ -194,8 +194,8 @@ _CERTIFY_MIN = 1e-8
 def _certified(G):
     """Per matrix of ``G (..., k, k)`` (symmetric): whether ``λ_min / λ_max ≥ _CERTIFY_MIN`` is proved with every
     eigenvalue positive. With the pivots ``D_j`` of ``G = U D Uᵀ`` all positive, ``G`` is positive definite, and
-    ``λ_min ≥ det G / λ_max^{k−1}`` with ``det G = Π D_j`` and ``λ_max ≤ tr G`` bound the ratio from below by
-    ``Π D_j / (tr G)^k``."""
+    ``λ_min ≥ det G / λ_max^{k−1}`` with ``det G = Π D_j`` and ``λ_max ≤ ‖G‖_F`` bound the ratio from below by
+    ``Π D_j / ‖G‖_F^k``."""
     k = G.shape[-1]
     U = [[None] * k for _ in range(k)]
     D = []
@@ -206,8 +206,8 @@ def _certified(G):
             e = G[..., r, j] - sum((U[r][i] * U[j][i] * D[i] for i in range(j)), jnp.zeros_like(d))
             U[r][j] = e / d
     positive = functools.reduce(jnp.logical_and, [d > 0 for d in D])
-    tr = functools.reduce(jnp.add, [G[..., j, j] for j in range(k)])
-    ratio = functools.reduce(jnp.multiply, [d / tr for d in D])
+    frob = jnp.sqrt(jnp.sum(G * G, axis=(-1, -2)))
+    ratio = functools.reduce(jnp.multiply, [d / frob for d in D])
     return positive & (ratio >= _CERTIFY_MIN)
 
 

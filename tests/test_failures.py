@@ -177,3 +177,25 @@ def test_coarse_projected_run_is_not_flagged():
     assert bool(tr.ok)
     l = float(pc.params["l"]) if "l" in pc.params else 1.0
     assert np.max(np.abs(np.sum(np.asarray(tr.q) ** 2, axis=-1) - l**2)) < 1e-9
+
+
+def test_spectrum_bound_clears_only_what_lapack_clears():
+    # the value checks clear a mass matrix or a constraint Gram matrix without LAPACK when an LDLᵀ bound proves it
+    # positive definite with λ_min/λ_max ≥ 1e-8. Oracle: numpy's eigvalsh. The bound must never clear a matrix
+    # whose true spectrum fails (soundness), and must clear well-conditioned ones (it is not vacuous)
+    from jaxlagrange._checks import _CERTIFY_MIN, _certified
+
+    rng = np.random.default_rng(7)
+    for k in range(1, 7):
+        Q = np.linalg.qr(rng.normal(size=(3000, k, k)))[0]
+        lam = 10.0 ** rng.uniform(-12, 0, size=(3000, k)) * rng.choice([1, 1, 1, -1], size=(3000, k))
+        lam[:1000] = 10.0 ** rng.uniform(-1, 0, size=(1000, k))  # condition numbers ≤ 10
+        lam[1000:1100, 0] = 0.0  # singular
+        G = np.einsum("bij,bj,bkj->bik", Q, lam, Q)
+        G = 0.5 * (G + np.swapaxes(G, -1, -2)) * 10.0 ** rng.uniform(-20, 20, size=(3000, 1, 1))
+        ok = np.asarray(_certified(jnp.asarray(G)))
+        eig = np.linalg.eigvalsh(G)
+        assert np.all(eig[ok, 0] > 0)
+        assert np.all(eig[ok, 0] >= _CERTIFY_MIN * (1 - 1e-9) * eig[ok, -1])
+        assert ok[:1000].all()
+        assert not ok[1000:1100].any()
