@@ -242,17 +242,18 @@ def spectra(res: dict) -> dict:
     cleared ones a stand-in spectrum (all ones) that passes every check, as their true spectrum does."""
     res = dict(res)
     for key, ok_key, mat, fn in (
-        ("eig", "eig_ok", "M", lambda X: np.linalg.eigvalsh(X)),
-        ("sv", "sv_ok", "A", lambda X: np.linalg.svd(X, compute_uv=False)),
+        ("eig", "eig_ok", "M", np.linalg.eigvalsh),
+        ("sv", "sv_ok", "A", functools.partial(np.linalg.svd, compute_uv=False)),
     ):
         if ok_key not in res:
             continue
         X, ok = res[mat], res[ok_key]
-        vals = np.ones(X.shape[:-1] if key == "eig" else X.shape[:-2] + (min(X.shape[-2:]),), X.dtype)
-        todo = ~ok & np.all(np.isfinite(X), axis=(-1, -2))
+        finite = np.all(np.isfinite(X), axis=(-1, -2))
+        vals = np.ones(X.shape[:-2] + (X.shape[-1] if key == "eig" else min(X.shape[-2:]),), X.dtype)
+        todo = ~ok & finite
         if todo.any():
             vals[todo] = fn(X[todo])
-        vals[~np.all(np.isfinite(X), axis=(-1, -2))] = np.nan
+        vals[~finite] = np.nan
         res[key] = vals
     return res
 

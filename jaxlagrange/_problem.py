@@ -13,8 +13,8 @@ The problem also carries the two choices of how its equations ``M q̈ = f (+ J�
   loop at run time, for small programs) or ``"arrays"`` (``_dynamics.py``: compile time grows slowly with ``n``).
   It is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
 
-and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` for large batches on the entry
-route) makes every evaluation of ``q̈`` its own compiled unit (see ``_motion.solve``).
+and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` on its fast struct-of-arrays loop)
+makes every evaluation of ``q̈`` its own compiled unit (see ``_motion._staged``).
 
 A ``Problem`` is a pytree: array leaves inside the callables are data, so a new parameter value never recompiles.
 """

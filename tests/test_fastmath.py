@@ -31,18 +31,20 @@ def _max_ulps(x):
     return float(_ulps(s, np.sin(x)).max()), float(_ulps(c, np.cos(x)).max()), same
 
 
-def test_within_one_ulp_of_numpy_on_1e7_points():
-    # 10⁷ points over the claimed range: uniform on |r| ≤ π/4 (kernel alone), on [−50, 50] (typical angles), on
-    # [−B, B] (large reductions), and log-uniform magnitudes 10⁻⁸ … B of either sign
-    rng = np.random.default_rng(1)
-    n = 2_500_000
-    chunks = [
+def _points(seed: int, n: int = 2_500_000) -> list:
+    """4 n points over the claimed range: uniform on |r| ≤ π/4 (kernel alone), on [−50, 50] (typical angles), on
+    [−B, B] (large reductions), and log-uniform magnitudes 10⁻⁸ … B of either sign."""
+    rng = np.random.default_rng(seed)
+    return [
         rng.uniform(-np.pi / 4, np.pi / 4, n),
         rng.uniform(-50, 50, n),
         rng.uniform(-B, B, n),
         rng.choice([-1.0, 1.0], n) * 10.0 ** rng.uniform(-8, np.log10(B), n),
     ]
-    for x in chunks:
+
+
+def test_within_one_ulp_of_numpy_on_1e7_points():
+    for x in _points(1):
         us, uc, same = _max_ulps(x)
         assert us <= 1.0 and uc <= 1.0, (x.min(), x.max(), us, uc)
         assert same, "safe and raw variants differ inside the fast range"
@@ -125,24 +127,14 @@ def test_float32_within_one_ulp_of_the_correctly_rounded_value():
     # float32 has its own kernels (reduction in float64, FreeBSD's float polynomials in float32). Oracle: NumPy's
     # float64 sin/cos rounded to float32, i.e. the correctly rounded value to within double rounding; 10⁷ points
     # over the claimed range (NumPy's own float32 sin is itself up to 1 ulp off this reference)
-    rng = np.random.default_rng(3)
-    n = 2_500_000
-    chunks = [
-        rng.uniform(-np.pi / 4, np.pi / 4, n),
-        rng.uniform(-50, 50, n),
-        rng.uniform(-B, B, n),
-        rng.choice([-1, 1], n) * 10.0 ** rng.uniform(-8, 6, n),
-    ]
-    for x in chunks:
+    for x in _points(3):
         x = x.astype(np.float32)
         x64 = x.astype(np.float64)
         for variant in (_raw, _safe):
             s, c = variant(x)
             assert s.dtype == c.dtype == np.float32
             for got, ref in ((s, np.sin(x64)), (c, np.cos(x64))):
-                ref = ref.astype(np.float32)
-                ulps = np.abs(np.asarray(got, np.float64) - ref) / np.spacing(np.abs(ref)).astype(np.float64)
-                assert ulps.max() <= 1.0
+                assert _ulps(np.asarray(got, np.float64), ref.astype(np.float32)).max() <= 1.0
     # the special values behave as jnp.sin/jnp.cos: NaN, ±inf, ±0, a float32 subnormal, beyond the range
     special = jnp.array([0.0, -0.0, np.nan, np.inf, -np.inf, 1e-30, -1e-40, 2e6, -3e7], jnp.float32)
     s, c = _safe(special)
