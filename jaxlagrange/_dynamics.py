@@ -84,13 +84,34 @@ def momenta(L: Callable) -> Callable:
 
 
 def mass_matrix(L: Callable) -> Callable:
-    """``M(q, q̇, t) = ∂²L/∂q̇∂q̇``, shape ``(n, n)``."""
+    """``M(q, q̇, t) = ∂²L/∂q̇∂q̇``, shape ``(n, n)``.
+
+    Examples:
+        A free particle in polar coordinates ``(r, φ)`` has ``M = diag(m, m r²)``:
+
+        >>> import jax.numpy as jnp
+        >>> import jaxlagrange as jl
+        >>> m = 2.0
+        >>> L = lambda q, v, t: 0.5 * m * (v[0] ** 2 + q[0] ** 2 * v[1] ** 2)
+        >>> jl.mass_matrix(L)(jnp.array([3.0, 0.5]), jnp.zeros(2), 0.0).tolist()
+        [[2.0, 0.0], [0.0, 18.0]]
+    """
     problem = make_problem(L)
     return lambda q, qdot, t: mass(problem, q, qdot, t)
 
 
 def energy(L: Callable) -> Callable:
-    """The energy function ``h(q, q̇, t) = q̇·∂L/∂q̇ − L``, shape ``()``."""
+    """The energy function ``h(q, q̇, t) = q̇·∂L/∂q̇ − L``, shape ``()``.
+
+    Examples:
+        For the harmonic oscillator ``L = ½ q̇² − ½ q²``, ``h = ½ q̇² + ½ q²``:
+
+        >>> import jax.numpy as jnp
+        >>> import jaxlagrange as jl
+        >>> L = lambda q, v, t: 0.5 * v @ v - 0.5 * q @ q
+        >>> float(jl.energy(L)(jnp.array([1.0]), jnp.array([2.0]), 0.0))
+        2.5
+    """
     Lf = make_problem(L).lagrangian
     p = momenta(Lf)
 
