@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
+from ._checks import check_newton_options
 from ._dynamics import euler_lagrange_residual
 from ._motion import accelerations, multipliers
 from ._newton import default_tol, newton, polish
@@ -75,7 +76,9 @@ class Equilibria(NamedTuple):
     """The result of ``jl.equilibria``; every field has the batch shape ``...`` of the guesses.
 
     q: ``(..., n)`` the equilibria found (the last Newton iterate where not converged).
-    converged: ``(...)`` bool, True where Newton's step fell below the tolerance and ``q`` is finite.
+    converged: ``(...)`` bool, True where Newton's step fell below the tolerance, ``q`` is finite and the
+      residual is one that the Jacobian explains (a zero step at a nonzero residual, where no root exists, is not
+      convergence).
     residual: ``(...)`` the largest entry of ``|r(q, q̇₀, 0, t) − Jᵀλ|`` (a generalized force; ``r`` the
       Euler–Lagrange residual) and of ``|C(q, t)|`` with constraints, at ``q``.
     steps: ``(...)`` Newton steps taken.
@@ -107,6 +110,36 @@ def _state(name: str, q, qdot):
     if not is_tracer(q, qdot) and not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
         raise ValueError(f"{name}: q_eq and qdot_eq must be finite")
     return q, qdot
+
+
+@functools.partial(jax.jit, static_argnames=("static",))
+def _gradients(data, q, qdot, t, *, static):
+    (L,) = combine(data, static)
+    return jax.grad(L, argnums=(0, 1))(q, qdot, t)
+
+
+def _check_coordinates(name: str, arg: str, L, q, qdot, t) -> None:
+    """Refuse a state with a coordinate that ``L`` does not depend on at all (``∂L/∂q_k = ∂L/∂q̇_k = 0`` at a
+    generic state near it): the sign of a state of the wrong length, e.g. 3 coordinates for the double pendulum.
+    Its mass matrix and stiffness would have a zero row, and the modes would come back NaN."""
+    if is_tracer(q, qdot, t):
+        return
+    n = q.shape[0]
+    # a generic nearby state: irrational offsets that no coordinate's dependence is likely to vanish at
+    shift = 0.1 * np.sqrt(2.0 + np.arange(n)) * (1 + np.arange(n) % 3)
+    data, static = partition((L,))
+    gq, gv = _gradients(data, q + shift, qdot + shift[::-1], jnp.asarray(t, q.dtype), static=static)
+    if is_tracer(gq, gv):
+        return
+    gq, gv = np.asarray(gq), np.asarray(gv)
+    if not (np.all(np.isfinite(gq)) and np.all(np.isfinite(gv))):
+        return
+    unused = np.flatnonzero((gq == 0) & (gv == 0))
+    if unused.size:
+        raise ValueError(
+            f"{name}: L does not depend on coordinate {unused[0]} of {arg} (n = {n}): "
+            f"does {arg} have the system's number of coordinates?"
+        )
 
 
 def _tangent_basis(J):
@@ -162,22 +195,27 @@ def linearize(
     problem where that state is an equilibrium or a steady motion (``q̈₀ = 0``). With constraints the reference
     state must be at rest on the surface (``qdot_eq = 0``).
     """
-    q, qdot = _state("linearize", q_eq, qdot_eq)
-    C = _own_constraints("linearize", L, constraints)
+    return _linearization("linearize", L, q_eq, qdot_eq, t, constraints, forces)
+
+
+def _linearization(name: str, L, q_eq, qdot_eq, t, constraints, forces) -> Linearization:
+    q, qdot = _state(name, q_eq, qdot_eq)
+    _check_coordinates(name, "q_eq", L, q, qdot, t)
+    C = _own_constraints(name, L, constraints)
     if isinstance(L, System) and forces is None:
         forces = L.forces
     if C is not None and not is_tracer(qdot) and np.any(np.asarray(qdot) != 0):
-        raise ValueError("linearize: with constraints, linearize about an equilibrium at rest (qdot_eq = 0)")
+        raise ValueError(f"{name}: with constraints, linearize about an equilibrium at rest (qdot_eq = 0)")
     data, static = partition((L, C, forces))
     lin, c, sv = _linearize(data, q, qdot, jnp.asarray(t, dtype=q.dtype), static=static)
     if C is not None and not is_tracer(c, sv):
         if not float(sv[-1]) > 1e3 * float(jnp.finfo(q.dtype).eps) * max(float(sv[0]), 1.0):
             raise ValueError(
-                f"linearize: the constraints' Jacobian ∂C/∂q has rank < {c.shape[0]} at q_eq (dependent constraints)"
+                f"{name}: the constraints' Jacobian ∂C/∂q has rank < {c.shape[0]} at q_eq (dependent constraints)"
             )
         if float(jnp.max(jnp.abs(c))) > default_tol(q.dtype) * (1.0 + float(jnp.max(jnp.abs(q)))) ** 2:
             raise ValueError(
-                f"linearize: q_eq is off the constraint surface (max |C| = {float(jnp.max(jnp.abs(c))):.3g}); "
+                f"{name}: q_eq is off the constraint surface (max |C| = {float(jnp.max(jnp.abs(c))):.3g}); "
                 "use jl.project or jl.equilibria(..., constraints=C) to find a point on it"
             )
     return lin
@@ -191,12 +229,20 @@ def _fix_sign(V):
     return V * (jnp.abs(big) / big)
 
 
+def _rounding(dtype, d: int) -> float:
+    """The relative size below which an eigenvalue of a ``d``-dimensional problem is rounding: ``100 d eps``."""
+    return 100 * d * float(jnp.finfo(dtype).eps)
+
+
 @jax.jit
 def _symmetric_modes(M, K, T):
     # K v = ω² M v with M = R Rᵀ becomes the symmetric problem (R⁻¹ K R⁻ᵀ) w = ω² w, v = R⁻ᵀ w (M-orthonormal)
     R = jnp.linalg.cholesky(0.5 * (M + M.T))
     A = solve_triangular(R, solve_triangular(R, 0.5 * (K + K.T), lower=True).T, lower=True)
     w2, W = jnp.linalg.eigh(0.5 * (A + A.T))
+    # a neutral mode (ω² = 0 exactly, a free or cyclic direction) comes back at rounding, either sign; snapped to 0
+    # so that the documented sign rule (negative: unstable) does not read rounding as instability
+    w2 = jnp.where(jnp.abs(w2) <= _rounding(w2.dtype, w2.shape[0]) * jnp.max(jnp.abs(w2)), 0.0, w2)
     V = solve_triangular(R.T, W, lower=False)
     return Modes(jnp.sign(w2) * jnp.sqrt(jnp.abs(w2)), _fix_sign(T @ V))
 
@@ -208,10 +254,38 @@ def _quadratic_modes(M, Cv, K, T):
     MinvK, MinvC = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, Cv], axis=1)), 2, axis=1)
     A = jnp.block([[jnp.zeros_like(M), jnp.eye(d, dtype=M.dtype)], [-MinvK, -MinvC]])
     s, V = jnp.linalg.eig(A)
+    # real and imaginary parts at rounding (a neutral mode, an undamped or overdamped pair) snapped to exactly 0:
+    # the sign of Im ω reads as decay or growth, and equal real parts must compare equal for the sort
     omega = -1j * s
-    order = jnp.lexsort((omega.imag, omega.real))
+    small = _rounding(A.dtype, 2 * d) * jnp.max(jnp.abs(s))
+    omega = jax.lax.complex(*(jnp.where(jnp.abs(x) <= small, 0.0, x) for x in (omega.real, omega.imag)))
+    # sorted by real part, ties by imaginary part; real parts within rounding of each other count as equal, so
+    # the order does not depend on rounding (a stable sort on the quantized real part)
+    key = jnp.round(omega.real / jnp.maximum(small, jnp.finfo(A.dtype).tiny))
+    order = jnp.lexsort((omega.imag, key))
     modes = T.astype(V.dtype) @ V[:d, order]
     return Modes(omega[order], _fix_sign(modes / jnp.linalg.norm(modes, axis=0)))
+
+
+def _check_mass(M, method: str) -> None:
+    """The reduced mass matrix must be positive definite for ``"symmetric"`` (the Cholesky factor of
+    ``K v = ω² M v``) and invertible for ``"quadratic"`` (``M⁻¹`` in the state matrix); NaN modes otherwise."""
+    Mn = np.asarray(M)
+    eig = np.linalg.eigvalsh(0.5 * (Mn + Mn.T))
+    scale = max(float(np.max(np.abs(eig))), float(np.finfo(Mn.dtype).tiny))
+    tol = _rounding(Mn.dtype, Mn.shape[0]) * scale
+    if np.min(np.abs(eig)) <= tol:
+        raise ValueError(
+            f"normal_modes: the mass matrix ∂²L/∂q̇² is singular at q_eq (eigenvalues "
+            f"{np.array2string(eig, precision=3)}): some coordinate has no kinetic term; there are no normal modes"
+        )
+    if method == "symmetric" and eig[0] < 0:
+        kind = "negative definite" if eig[-1] < 0 else "indefinite"
+        raise ValueError(
+            f"normal_modes: the mass matrix ∂²L/∂q̇² is {kind} at q_eq (eigenvalues "
+            f"{np.array2string(eig, precision=3)}): method='symmetric' needs it positive definite; "
+            "method='quadratic' takes any invertible mass matrix"
+        )
 
 
 def normal_modes(
@@ -244,8 +318,10 @@ def normal_modes(
     """
     if method not in ("symmetric", "quadratic"):
         raise ValueError(f"normal_modes: method must be 'symmetric' or 'quadratic', got {method!r}")
-    lin = linearize(L, q_eq, qdot_eq, t, constraints=constraints, forces=forces)
+    lin = _linearization("normal_modes", L, q_eq, qdot_eq, t, constraints, forces)
     M, Cv, K, T = lin.M, lin.C, lin.K, lin.basis
+    if not is_tracer(M):
+        _check_mass(M, method)
     if method == "quadratic":
         return _quadratic_modes(M, Cv, K, T)
     if not is_tracer(M, Cv, K):
@@ -304,12 +380,14 @@ def equilibria(
         ) from None
     if not is_tracer(q_guess, qdot) and not (np.all(np.isfinite(q_guess)) and np.all(np.isfinite(qdot))):
         raise ValueError("equilibria: q_guess and qdot_eq must be finite")
+    tol, max_steps = check_newton_options("equilibria", tol, max_steps)
+    n = q_guess.shape[-1]
+    _check_coordinates("equilibria", "q_guess", L, q_guess.reshape(-1, n)[0], qdot.reshape(-1, n)[0], t)
     C = _own_constraints("equilibria", L, constraints)
     if isinstance(L, System) and forces is None:
         forces = L.forces
     data, static = partition((L, C, forces))
-    tol = default_tol(q_guess.dtype) if tol is None else float(tol)
-    n = q_guess.shape[-1]
+    tol = default_tol(q_guess.dtype) if tol is None else tol
     out = _equilibria(
         data,
         q_guess.reshape(-1, n),
@@ -317,7 +395,7 @@ def equilibria(
         jnp.asarray(t, dtype=q_guess.dtype),
         static=static,
         tol=tol,
-        max_steps=int(max_steps),
+        max_steps=max_steps,
     )
     batch = q_guess.shape[:-1]
     return Equilibria(
@@ -356,6 +434,15 @@ def _equilibria(data, q_guess, qdot, t, *, static, tol, max_steps):
         x0 = q0 if C is None else jnp.concatenate([q0, jnp.zeros(jax.eval_shape(C, q0, t).shape, q0.dtype)])
         x, ok, steps = newton(F, direction, x0, tol=tol, max_steps=max_steps)
         x = jnp.where(ok, polish(F, direction, x), x)
-        return Equilibria(x[:n], ok, jnp.max(jnp.abs(F(x))), steps)
+        res = F(x)
+        # A small step is not a root: where F is not in the range of its Jacobian (a zero Jacobian, or a minimum
+        # of ‖F‖ that is no root: L = ½q̇² + q) the least-squares step is zero and the residual stays. Converged
+        # needs the residual explained by the Jacobian (what is left of F after the step, F + J δ, at most half of
+        # F), or the residual at the rounding of the Jacobian's terms.
+        J = jax.lax.stop_gradient(jax.jacfwd(F)(x))
+        rest = jnp.max(jnp.abs(res - J @ (jnp.linalg.pinv(J) @ res)))
+        size = jnp.max(jnp.abs(res))
+        explained = (rest <= 0.5 * size) | (size <= tol * jnp.max(jnp.abs(J)) * (1.0 + jnp.max(jnp.abs(x))))
+        return Equilibria(x[:n], ok & explained & jnp.isfinite(size), size, steps)
 
     return jax.vmap(one)(q_guess, qdot)

@@ -55,6 +55,20 @@ def check_time(t0, name: str = "t0") -> None:
         raise ValueError(f"{name} must be a finite scalar, got {t0!r}")
 
 
+def check_newton_options(name: str, tol, max_steps) -> tuple[float | None, int]:
+    """``(tol, max_steps)`` of a Newton solve (``equilibria``, ``velocities``): ``tol`` ``None`` (the default) or
+    positive and finite, ``max_steps`` an integer ``≥ 1``."""
+    if tol is not None:
+        t = np.asarray(tol)
+        real = np.issubdtype(t.dtype, np.floating) or np.issubdtype(t.dtype, np.integer)
+        if t.shape != () or not real or not np.isfinite(t) or t <= 0:
+            raise ValueError(f"{name}: tol must be a positive, finite number (or None for the default), got {tol!r}")
+        tol = float(t)
+    if not isinstance(max_steps, (int, np.integer)) or isinstance(max_steps, bool) or max_steps < 1:
+        raise ValueError(f"{name}: max_steps must be an integer >= 1, got {max_steps!r}")
+    return tol, int(max_steps)
+
+
 def check_save_every(save_every, steps: int) -> int:
     if (
         not isinstance(save_every, (int, np.integer))
