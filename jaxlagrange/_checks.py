@@ -241,6 +241,11 @@ def initial_quantities(problem: Problem, q, qdot, t) -> dict:
         out["eig"] = jnp.linalg.eigvalsh(Ms)
     if problem.constraints is not None:
         out["c"] = jax.vmap(lambda a, b: constraint_terms(problem.constraints, a, b, t)[0])(q, qdot)
+    if problem.velocity_constraints is not None:
+        # the multiplier equations take D affine in q̇ (D = A(q, t) q̇ + a(q, t)): its ∂²D/∂q̇² must vanish
+        D = problem.velocity_constraints
+        Dvv = jax.vmap(lambda a, b: jax.jacfwd(jax.jacfwd(lambda v: jnp.asarray(D(a, v, t)).astype(q.dtype)))(b))
+        out["D_vv"] = jnp.max(jnp.abs(Dvv(q, qdot)), axis=(-1, -2, -3))
     if problem.constrained:
         A, d, _ = jax.vmap(lambda a, b: stacked_terms(problem, a, b, t))(q, qdot)
         out.update(A=A, cdot=d, Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
@@ -308,13 +313,14 @@ def check_quantities(problem: Problem, res: dict, qn, vn, n: int, *, surface: bo
     eig = res["eig"]
     scale = np.maximum(np.max(np.abs(eig), axis=-1), np.finfo(eig.dtype).tiny)
     tol = 100 * n * np.finfo(eig.dtype).eps
-    sing = np.min(np.abs(eig), axis=-1) <= tol * scale
+    # the least-squares solve takes any symmetric M, singular included (what "pinv" is for)
+    sing = (np.min(np.abs(eig), axis=-1) <= tol * scale) & (problem.solver != "pinv")
     if sing.any():
         small = eig[sing][0][np.argmin(np.abs(eig[sing][0]))]
         raise ValueError(
             f"the mass matrix ∂²L/∂q̇² is singular at the initial state (eigenvalue {small:.3g}){_where(sing)}: "
             "some coordinate has no kinetic term, or coordinates are degenerate"
-            + ("; solver='pinv' gives least-squares accelerations" if problem.solver != "pinv" else "")
+            + "; solver='pinv' gives least-squares accelerations"
         )
     if problem.solver == "cholesky":
         notpd = eig[..., 0] < -tol * scale
@@ -327,6 +333,15 @@ def check_quantities(problem: Problem, res: dict, qn, vn, n: int, *, surface: bo
             )
     if not problem.constrained:
         return
+    if "D_vv" in res:
+        curved = res["D_vv"] * np.maximum(1.0, np.max(np.abs(vn), axis=-1))
+        curved = curved > 1e3 * np.finfo(vn.dtype).eps * np.maximum(1.0, res["Jscale"])
+        if curved.any():
+            raise ValueError(
+                "the velocity constraints D(q, qdot, t) must be affine in qdot, D = A(q, t) qdot + a(q, t), but "
+                f"∂²D/∂qdot² ≠ 0 at the initial state (max |∂²D/∂qdot²| = {res['D_vv'][curved][0]:.3g})"
+                f"{_where(curved)}: write them as linear in the velocities"
+            )
     sv = res["sv"]
     rank_tol = max(sv.shape[-1], n) * np.finfo(sv.dtype).eps * 1e3
     deficient = sv[..., -1] <= rank_tol * np.maximum(sv[..., 0], np.finfo(sv.dtype).tiny)

@@ -20,6 +20,17 @@ from ._linalg import solve, solve_entries
 from ._problem import Problem, as_time, make_problem
 
 
+def state_pair(name: str, q, qdot):
+    """``(q, q̇)`` as arrays, refused unless both have shape ``(n,)``: a structural check, so it holds on tracers
+    too (a length mismatch would otherwise give a wrong-sized ``M`` or a raw ``jvp`` error)."""
+    q, qdot = jnp.asarray(q), jnp.asarray(qdot)
+    if q.ndim != 1 or qdot.shape != q.shape:
+        raise ValueError(
+            f"{name}: q and qdot must both have shape (n,), got {q.shape} and {qdot.shape} (jax.vmap for a batch)"
+        )
+    return q, qdot
+
+
 def _stack(M: list) -> jax.Array:
     return jnp.stack([jnp.stack(row) for row in M])
 
@@ -78,6 +89,7 @@ def momenta(L: Callable) -> Callable:
     Lf = make_problem(L).lagrangian
 
     def p(q, qdot, t):
+        q, qdot = state_pair("momenta", q, qdot)
         return jax.grad(Lf, argnums=1)(q, qdot, as_time(t, q))
 
     return p
@@ -86,7 +98,7 @@ def momenta(L: Callable) -> Callable:
 def mass_matrix(L: Callable) -> Callable:
     """``M(q, q̇, t) = ∂²L/∂q̇∂q̇``, shape ``(n, n)``."""
     problem = make_problem(L)
-    return lambda q, qdot, t: mass(problem, q, qdot, t)
+    return lambda q, qdot, t: mass(problem, *state_pair("mass_matrix", q, qdot), t)
 
 
 def energy(L: Callable) -> Callable:
@@ -95,6 +107,7 @@ def energy(L: Callable) -> Callable:
     p = momenta(Lf)
 
     def h(q, qdot, t):
+        q, qdot = state_pair("energy", q, qdot)
         return jnp.dot(qdot, p(q, qdot, t)) - Lf(q, qdot, as_time(t, q))
 
     return h

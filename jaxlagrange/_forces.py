@@ -11,6 +11,7 @@ import dataclasses
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 
 
 @jax.tree_util.register_dataclass
@@ -22,7 +23,13 @@ class RayleighForces:
     dissipation: Callable
 
     def __call__(self, q, qdot, t):
-        return -jax.grad(self.dissipation, argnums=1)(q, qdot, t)
+        F, pullback = jax.vjp(lambda v: self.dissipation(q, v, t), qdot)
+        if jnp.shape(F) != ():
+            raise ValueError(
+                f"rayleigh: the dissipation function F(q, qdot, t) must return a scalar, got shape {jnp.shape(F)} "
+                "(for forces Q(q, qdot, t) of shape (n,), pass them as forces= directly)"
+            )
+        return -pullback(jnp.ones_like(F))[0]
 
 
 def rayleigh(F: Callable) -> RayleighForces:

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from ._checks import check_newton_options
 from ._dynamics import mass_matrix, momenta
 from ._linalg import lu_solve
 from ._newton import default_tol, newton, polish
@@ -68,11 +69,11 @@ def _legendre(data, q, p, t, *, static, what, tol, max_steps):
 
 def _legendre_fn(name: str, L, forces, tol, max_steps):
     data, static = partition((L, forces))
-    tol = None if tol is None else float(tol)
+    tol, max_steps = check_newton_options(name, tol, max_steps)
 
     def f(q, p, t):
         q, p = _check_pair(name, q, p)
-        return _legendre(data, q, p, t, static=static, what=name, tol=tol, max_steps=int(max_steps))
+        return _legendre(data, q, p, t, static=static, what=name, tol=tol, max_steps=max_steps)
 
     return f
 

@@ -32,10 +32,19 @@ class VectorField:
     lagrangian: Callable
     constraints: Callable | None = None
     forces: Callable | None = None
+    velocity_constraints: Callable | None = None
 
-    def __call__(self, t, y, args):
+    def __call__(self, t, y, args=None):
+        if not (isinstance(y, (tuple, list)) and len(y) == 2):
+            raise ValueError(
+                f"vector_field: y must be the pair (q, qdot) of arrays of shape (n,), got {type(y).__name__}"
+                + (f" of length {len(y)}" if isinstance(y, (tuple, list)) else f" of shape {jnp.shape(y)}")
+            )
         q, qdot = y
-        return qdot, accelerations(self.lagrangian, self.constraints, self.forces)(q, qdot, t)
+        a = accelerations(
+            self.lagrangian, self.constraints, self.forces, velocity_constraints=self.velocity_constraints
+        )
+        return qdot, a(q, qdot, t)
 
     def project(self, t, y, *, iters: int = 8):
         """``(q, q̇)`` projected onto ``C(q, t) = 0`` and ``J q̇ + ∂C/∂t = 0`` in the kinetic metric.
@@ -53,14 +62,21 @@ class VectorField:
         return f(t, q, qdot)
 
 
-def vector_field(L: Callable, *, constraints: Callable | None = None, forces: Callable | None = None) -> VectorField:
+def vector_field(
+    L: Callable,
+    *,
+    constraints: Callable | None = None,
+    forces: Callable | None = None,
+    velocity_constraints: Callable | None = None,
+) -> VectorField:
     """The Euler–Lagrange equations as ``f(t, y, args) -> (q̇, q̈)`` with ``y = (q, q̇)``, for ``diffrax.ODETerm``.
 
-    ``q̈ = jl.accelerations(L, constraints, forces)(q, q̇, t)``; a System's own constraints and forces are the
-    defaults. With constraints, project the solution afterwards with ``f.project(sol.ts, sol.ys)``.
+    ``q̈ = jl.accelerations(L, constraints, forces, velocity_constraints=D)(q, q̇, t)``; a System's own
+    constraints, forces and velocity constraints are the defaults. With constraints, project the solution
+    afterwards with ``f.project(sol.ts, sol.ys)``.
 
         term = diffrax.ODETerm(jl.vector_field(L))
         sol = diffrax.diffeqsolve(term, diffrax.Tsit5(), t0, t1, dt0, (q0, qdot0),
                                   stepsize_controller=diffrax.PIDController(rtol=1e-10, atol=1e-10))
     """
-    return VectorField(L, constraints, forces)
+    return VectorField(L, constraints, forces, velocity_constraints)

@@ -14,7 +14,7 @@ import numpy as np
 
 from ._checks import check_state
 from ._constraints import constrained_accelerations, stacked_terms
-from ._dynamics import el_accelerations
+from ._dynamics import el_accelerations, state_pair
 from ._problem import Problem, make_problem
 from ._pytree import is_tracer
 
@@ -82,12 +82,17 @@ def accelerations(
     Unconstrained: ``q̈ = M⁻¹ (∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q)``. With ``constraints`` (or
     ``velocity_constraints``) the multiplier equations are solved too (see ``jl.multipliers``). ``solver``:
     ``"cholesky"`` (default, symmetric positive definite ``M``), ``"lu"`` (any invertible ``M``), ``"pinv"``
-    (least squares ``M⁺``, as in Lagrangian Neural Networks). On concrete inputs a failed solve raises
-    ``ValueError`` instead of returning NaN.
+    (least squares ``M⁺``, as in Lagrangian Neural Networks; it takes a singular ``M``). On concrete inputs a
+    failed solve raises ``ValueError`` instead of returning NaN. Under ``jax.jit``, ``vmap`` or ``grad`` the values
+    are not known when the function is traced, so nothing can be raised: there a mass matrix the solver cannot take
+    gives NaN or inf entries, as the solve does. What holds under tracing is a flag, not a raise:
+    ``jl.simulate``'s ``Trajectory.ok`` is computed inside the compiled loop (check ``jnp.isfinite`` of the result
+    yourself in a jitted function of your own).
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
 
     def a(q, qdot, t):
+        q, qdot = state_pair("accelerations", q, qdot)
         return _refuse_nan("accelerations", problem, solve(problem, q, qdot, t)[0], q, qdot, t)
 
     return a
@@ -111,6 +116,7 @@ def multipliers(
         raise ValueError("multipliers needs constraints: pass constraints=C or a System that has them")
 
     def lam(q, qdot, t):
+        q, qdot = state_pair("multipliers", q, qdot)
         return _refuse_nan("multipliers", problem, solve(problem, q, qdot, t)[1], q, qdot, t)
 
     return lam
@@ -131,6 +137,7 @@ def constraint_forces(
         raise ValueError("constraint_forces needs constraints: pass constraints=C or a System that has them")
 
     def F(q, qdot, t):
+        q, qdot = state_pair("constraint_forces", q, qdot)
         A = stacked_terms(problem, q, qdot, t)[0]
         out = A.T @ solve(problem, q, qdot, t)[1]
         return _refuse_nan("constraint_forces", problem, out, q, qdot, t)

@@ -90,3 +90,100 @@ def test_quadratic_modes_sorted_by_imaginary_part_for_equal_real_parts():
     w, _ = jl.normal_modes(L, jnp.zeros(2), forces=Q, method="quadratic")
     np.testing.assert_allclose(w.real, np.sqrt(3.69) * np.array([-1, -1, 1, 1]), rtol=1e-12)
     np.testing.assert_allclose(w.imag, [0.1, 0.3, 0.1, 0.3], rtol=1e-12)
+
+
+# --- dynamics and analysis entry points ---------------------------------------------------------------------------
+
+
+def oscillator(q, v, t):
+    return 0.5 * v @ v - 0.5 * q @ q
+
+
+@pytest.mark.parametrize(
+    "fn",
+    [jl.mass_matrix(oscillator), jl.accelerations(oscillator), jl.momenta(oscillator), jl.energy(oscillator)],
+    ids=["mass_matrix", "accelerations", "momenta", "energy"],
+)
+@pytest.mark.parametrize("q, v", [(np.ones(2), np.ones(3)), (1.0, 1.0)], ids=["lengths", "scalar"])
+def test_state_shapes_are_checked(fn, q, v):
+    # mass_matrix returned 2×2 for q (2,), q̇ (3,); accelerations gave an AttributeError / raw jvp TypeError
+    with pytest.raises(ValueError, match=r"q and qdot must both have shape \(n,\)"):
+        fn(q, v, 0.0)
+
+
+def test_pinv_takes_a_singular_mass_matrix():
+    # L = ½q̇₀² − ½|q|²: M = diag(1, 0) is singular; the least-squares accelerations are q̈ = (−q₀, 0), so q₀ = cos t
+    # and q₁ stays. Both entry points refused it, although the README and the cholesky message recommend pinv
+    q0 = jnp.array([1.0, 1.0])
+    np.testing.assert_allclose(jl.accelerations(singular_mass, solver="pinv")(q0, jnp.ones(2), 0.0), [-1.0, 0.0])
+    tr = jl.simulate(singular_mass, q0, jnp.zeros(2), dt=0.1, steps=3, solver="pinv")
+    assert bool(tr.ok)
+    np.testing.assert_allclose(tr.q[:, 0], np.cos(np.asarray(tr.t)), atol=1e-6)
+    np.testing.assert_array_equal(tr.q[:, 1], 1.0)
+    with pytest.raises(ValueError, match="singular.*solver='pinv'"):
+        jl.accelerations(singular_mass)(q0, jnp.ones(2), 0.0)
+
+
+def test_velocities_tolerance_is_checked():
+    with pytest.raises(ValueError, match="velocities: tol must be a positive"):
+        jl.velocities(oscillator, tol=-1)
+
+
+def test_rayleigh_needs_a_scalar_dissipation():
+    with pytest.raises(ValueError, match="rayleigh: the dissipation function F.*scalar.*shape \\(2,\\)"):
+        jl.rayleigh(lambda q, v, t: v)(jnp.ones(2), jnp.ones(2), 0.0)
+
+
+def test_vector_field_state_and_velocity_constraints():
+    f = jl.vector_field(oscillator)
+    for y in (jnp.ones(4), (jnp.ones(2),)):
+        with pytest.raises(ValueError, match=r"vector_field: y must be the pair \(q, qdot\)"):
+            f(0.0, y, None)
+    # D = q̇₀ − q̇₁ = 0 on unit masses with unit springs at q = (1, 0): M q̈ = −q + Aᵀλ, A q̈ = 0 with A = (1, −1)
+    # gives λ = ½ and q̈ = (−½, −½)
+    D = lambda q, v, t: jnp.array([v[0] - v[1]])
+    g = jl.vector_field(oscillator, velocity_constraints=D)
+    _, a = g(0.0, (jnp.array([1.0, 0.0]), jnp.array([0.3, 0.3])), None)
+    np.testing.assert_allclose(a, [-0.5, -0.5], rtol=1e-12)
+
+
+@pytest.mark.parametrize("D", [lambda q, v, t: v[:1] ** 2, lambda q, v, t: v[:1] ** 2 - 1.0], ids=["at0", "at1"])
+def test_non_affine_velocity_constraint_names_affinity(D):
+    # D = q̇₀² is not of the form A(q, t) q̇ + a(q, t): refused as such, not as a rank-deficient ∂C/∂q (or accepted)
+    v0 = jnp.array([1.0, 0.0]) if D(None, jnp.ones(1), 0)[0] == 0 else jnp.zeros(2)
+    with pytest.raises(ValueError, match="must be affine in qdot"):
+        jl.simulate(oscillator, jnp.ones(2), v0, dt=0.1, steps=2, velocity_constraints=D)
+    with pytest.raises(ValueError, match="accelerations: the velocity constraints.*affine"):
+        jl.accelerations(oscillator, velocity_constraints=D)(jnp.ones(2), v0, 0.0)
+
+
+# --- jl.neural ----------------------------------------------------------------------------------------------------
+
+KEY = jax.random.PRNGKey(0)
+
+
+@pytest.mark.parametrize(
+    "make, match",
+    [
+        (lambda: jl.neural.init_mlp_lagrangian(KEY, 0), "n .*must be an integer >= 1, got 0"),
+        (lambda: jl.neural.init_mlp_lagrangian(KEY, -1), "n .*must be an integer >= 1, got -1"),
+        (lambda: jl.neural.init_mlp_lagrangian(KEY, 2, hidden=(0,)), r"hidden must be layer widths.*\(0,\)"),
+        (lambda: jl.neural.init_structured(KEY, 0), "init_structured: n "),
+        (lambda: jl.neural.init_mlp(KEY, [2]), r"init_mlp: sizes must be .*\(2,\)"),
+    ],
+    ids=["n0", "n-1", "hidden0", "structured_n0", "one_size"],
+)
+def test_neural_init_sizes(make, match):
+    # n = 0 was accepted, n = −1 gave an MLIRError, hidden=(0,) a reshape error, init_mlp(key, [2]) returned []
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_neural_network_of_another_n_is_named():
+    # a network made for n = 2 (input 2n = 4) called with n = 3 gave a raw dot_general error
+    L = jl.neural.mlp_lagrangian(jl.neural.init_mlp_lagrangian(KEY, 2, hidden=(4,)))
+    S = jl.neural.structured_lagrangian(jl.neural.init_structured(KEY, 2, hidden=(4,)))
+    for model, name in ((L, "mlp_lagrangian"), (S, "structured_lagrangian")):
+        assert jnp.shape(model(jnp.ones(2), jnp.ones(2), 0.0)) == ()
+        with pytest.raises(ValueError, match=f"{name}: the network takes inputs of size .*another number of coord"):
+            model(jnp.ones(3), jnp.ones(3), 0.0)
