@@ -27,6 +27,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = [
     "MLPLagrangian",
@@ -45,6 +46,11 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None) -> list[dict[s
     """Parameters of an MLP with layer widths ``sizes = (d_in, h_1, ..., d_out)``: a list of
     ``{"W": (d_out, d_in), "b": (d_out,)}``, with LeCun-normal weights ``W ~ N(0, 1/d_in)`` and zero biases.
     ``dtype`` defaults to JAX's default float (float32, or float64 under x64)."""
+    sizes = tuple(sizes)
+    if len(sizes) < 2 or not all(_positive_int(d) for d in sizes):
+        raise ValueError(
+            f"init_mlp: sizes must be (d_in, h_1, ..., d_out), at least two positive integers, got {sizes!r}"
+        )
     dtype = jnp.result_type(float) if dtype is None else dtype
     keys = jax.random.split(key, len(sizes) - 1)
     return [
@@ -54,6 +60,34 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], *, dtype=None) -> list[dict[s
         }
         for k, d_in, d_out in zip(keys, sizes[:-1], sizes[1:])
     ]
+
+
+def _positive_int(d) -> bool:
+    return isinstance(d, (int, np.integer)) and not isinstance(d, bool) and d >= 1
+
+
+def _check_sizes(name: str, n, hidden, n_features) -> int:
+    """``n_features`` (``n`` by default) after checking ``n``, ``hidden`` and it: positive integers all."""
+    if not _positive_int(n):
+        raise ValueError(f"{name}: n (the number of coordinates) must be an integer >= 1, got {n!r}")
+    hidden = tuple(hidden)
+    if not all(_positive_int(h) for h in hidden):
+        raise ValueError(f"{name}: hidden must be layer widths, integers >= 1, got {hidden!r}")
+    n_features = n if n_features is None else n_features
+    if not _positive_int(n_features):
+        raise ValueError(f"{name}: n_features must be an integer >= 1, got {n_features!r}")
+    return int(n_features)
+
+
+def _check_input(name: str, first_layer, size: int, what: str) -> None:
+    """A network's first layer takes inputs of its own width: a model built for other ``n`` is refused by name
+    (the shapes are static, so this holds under ``jit`` too) rather than as a raw ``dot_general`` error."""
+    d_in = first_layer["W"].shape[-1]
+    if d_in != size:
+        raise ValueError(
+            f"{name}: the network takes inputs of size {d_in}, but {what} has size {size}: were the parameters "
+            "made for another number of coordinates n (or another feature map)?"
+        )
 
 
 def mlp(params: list[dict[str, jax.Array]], x: jax.Array, activation: Callable = jax.nn.softplus) -> jax.Array:
@@ -87,6 +121,7 @@ class MLPLagrangian:
 
     def __call__(self, q: jax.Array, qdot: jax.Array, t=0.0) -> jax.Array:
         x = jnp.concatenate([_features(self.features, q), qdot])
+        _check_input("mlp_lagrangian", self.params[0], x.shape[0], f"(φ(q), q̇) for q of shape {jnp.shape(q)}")
         return mlp(self.params, x, self.activation)[0]
 
 
@@ -110,7 +145,15 @@ class StructuredLagrangian:
     def cholesky_factor(self, q: jax.Array) -> jax.Array:
         """``(n,) -> (n, n)``, the lower-triangular ``C(q)``."""
         n = q.shape[-1]
-        entries = mlp(self.params["mass"], _features(self.features, q), self.activation)
+        phi = _features(self.features, q)
+        _check_input("structured_lagrangian", self.params["mass"][0], phi.shape[0], f"φ(q) for q of shape {q.shape}")
+        width = self.params["mass"][-1]["W"].shape[0]
+        if width != n * (n + 1) // 2:
+            raise ValueError(
+                f"structured_lagrangian: the mass network gives {width} entries of C(q), but q of shape {q.shape} "
+                f"needs n(n+1)/2 = {n * (n + 1) // 2}: were the parameters made for another n?"
+            )
+        entries = mlp(self.params["mass"], phi, self.activation)
         rows, cols = jnp.tril_indices(n)
         entries = jnp.where(rows == cols, jax.nn.softplus(entries), entries)
         return jnp.zeros((n, n), entries.dtype).at[rows, cols].set(entries)
@@ -135,7 +178,7 @@ def init_mlp_lagrangian(
 ) -> list[dict[str, jax.Array]]:
     """Parameters of ``mlp_lagrangian`` for ``n`` coordinates: an MLP ``(n_features + n) → hidden → 1``, where
     ``n_features`` is the size of ``φ(q)`` (``n`` without features, ``2n`` with ``angle_features``)."""
-    n_features = n if n_features is None else n_features
+    n_features = _check_sizes("init_mlp_lagrangian", n, hidden, n_features)
     return init_mlp(key, (n_features + n, *hidden, 1), dtype=dtype)
 
 
@@ -158,7 +201,7 @@ def init_structured(
     biases are ``softplus⁻¹(1)``. A plain random start gives ``C`` entries near zero, so ``M ≈ εI`` and
     accelerations of order ``1/ε``, a loss many orders of magnitude off that Adam then spends its steps undoing.
     """
-    n_features = n if n_features is None else n_features
+    n_features = _check_sizes("init_structured", n, hidden, n_features)
     k_mass, k_pot = jax.random.split(key)
     mass = init_mlp(k_mass, (n_features, *hidden, n * (n + 1) // 2), dtype=dtype)
     rows, cols = jnp.tril_indices(n)

@@ -54,8 +54,11 @@ def project(
         scale = np.maximum(1.0, np.max(np.abs(np.asarray(q1)), axis=-1))
         bad = ~(off <= constraint_tolerance(q.dtype) * scale)
         if np.any(bad):
+            # NaN where the Newton steps left the domain of C: said so, without NumPy's all-NaN warning
+            finite = off[np.isfinite(off)]
+            size = f"max |C| = {finite.max():.3g}" if finite.size == off.size else "C is not finite (NaN or inf)"
             raise ValueError(
-                f"project: the constraint surface was not reached from this state: max |C| = {np.nanmax(off):.3g} "
+                f"project: the constraint surface was not reached from this state: {size} "
                 f"after {iters} Newton steps (the surface may not exist near it, or be unreachable: check C, or "
                 "start closer to C = 0, or raise iters)"
             )
