@@ -16,6 +16,13 @@ The problem also carries the two choices of how its equations ``M q̈ = f (+ J�
 and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` on its fast struct-of-arrays loop)
 makes every evaluation of ``q̈`` its own compiled unit (see ``_motion._staged``).
 
+Inputs (``simulate(..., controls=U)``): the forces then take the input, ``Q(q, q̇, t, u)``. The input is a property
+of a whole step, not of a stage, so it is bound into the problem for that step (``with_input``): the step sees an
+ordinary ``Q(q, q̇, t)`` with ``u`` held, every stage of an RK4 step and every substep of a variational step reads
+the same ``u`` by construction, and neither the integrators nor the two evaluation routes need to know about
+inputs. Which signature a System's forces have is decided by a trial trace (``forces_take_input``), not by
+inspecting arguments: a ``Partial``, a dataclass with ``__call__`` or ``*args`` all answer a trace the same way.
+
 A ``Problem`` is a pytree: array leaves inside the callables are data, so a new parameter value never recompiles.
 """
 
@@ -70,6 +77,58 @@ class Problem:
 
     def replace(self, **changes) -> Problem:
         return dataclasses.replace(self, **changes)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class HeldInput:
+    """``Q(q, q̇, t) = forces(q, q̇, t, u)`` with the input ``u`` held: the forces of one step of a controlled run.
+    A pytree, so ``u`` (a traced value inside the loop) is data."""
+
+    forces: Callable
+    u: object
+
+    def __call__(self, q, qdot, t):
+        return self.forces(q, qdot, t, self.u)
+
+
+def with_input(problem: Problem, u) -> Problem:
+    """``problem`` with its input-taking forces ``Q(q, q̇, t, u)`` evaluated at the held input ``u``."""
+    return problem.replace(forces=HeldInput(problem.forces, u))
+
+
+def _traces(f, *args) -> bool:
+    """Whether ``f`` accepts these arguments: a ``TypeError`` is a call with the wrong arguments; any other error
+    comes from inside ``f`` (a placeholder input of the wrong size, say), after the call itself was accepted."""
+    try:
+        jax.eval_shape(f, *args)
+    except TypeError:
+        return False
+    except Exception:  # noqa: BLE001 (see the docstring: the signature matched)
+        return True
+    return True
+
+
+def forces_take_input(problem: Problem, q, qdot, t, u) -> bool | None:
+    """Whether the problem's forces take the input: ``True`` for ``Q(q, q̇, t, u)``, ``False`` for ``Q(q, q̇, t)``
+    (``None`` without forces), decided by a trial trace (``jax.eval_shape``, nothing runs) with the shapes of one
+    state and one input row ``u`` (``(k,)``; ``None``: a placeholder ``(1,)``). The signature the caller asks for is
+    tried first, so forces that accept both (``u=None`` as a default) count as what is asked. When neither traces,
+    the answer is the signature asked for: the caller's structure check then reports the forces' own error."""
+    Q = problem.forces
+    if Q is None:
+        return None
+    shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
+    q, qdot = shape(q), shape(qdot)
+    t = jax.ShapeDtypeStruct((), q.dtype)
+    u_like = jax.ShapeDtypeStruct((1,), q.dtype) if u is None else shape(u)
+    want = u is not None
+    tries = ((q, qdot, t, u_like), (q, qdot, t)) if want else ((q, qdot, t), (q, qdot, t, u_like))
+    if _traces(Q, *tries[0]):
+        return want
+    if _traces(Q, *tries[1]):
+        return not want
+    return want
 
 
 def as_time(t, like):

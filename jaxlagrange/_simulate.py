@@ -31,7 +31,7 @@ from ._constraints import on_surface
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
-from ._problem import Problem, make_problem
+from ._problem import Problem, forces_take_input, make_problem, with_input
 from ._progress import NoProgressMeter, as_progress_meter
 from ._pytree import combine, is_batched, is_tracer, partition
 from ._trajectory import Trajectory
@@ -92,27 +92,42 @@ def _init(data, q0, qdot0, t0, *, static, integrator):
     return jax.vmap(lambda q, v: integrator.init(problem, q, v, t0))(q0, qdot0)
 
 
-@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh"))
-def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan, mesh):
+def _knot(U, k, hold: int):
+    """The input held over global step ``k``: row ``k // hold`` of ``U`` (``(K, k)`` shared, or ``(B, K, k)`` one
+    sequence per trajectory), by integer step count, so that every stage of a step (and a step that ends on a knot
+    boundary) reads its own knot, never the next one. The index is an integer, not a function of ``t``.
+
+    ``U`` stays one array that the loop indexes (``dynamic_slice``) rather than a per-step copy: measured, the
+    reverse pass of a 2000-step scan costs the same at K = 10 and K = 2000 knots (XLA turns the transposed slice
+    into an in-place update of ``U``'s cotangent), and the per-step inputs never take ``steps × B × k`` memory."""
+    if U is None:
+        return None
+    return jax.lax.dynamic_index_in_dim(U, k // hold, axis=U.ndim - 2, keepdims=False)
+
+
+@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh", "hold"))
+def _run(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, mesh, hold):
     """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
     1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves.
+    ``U``: the controls (``None``, ``(K, k)`` or ``(B, K, k)``), knot ``j`` held over the ``hold`` steps from
+    ``j · hold``.
 
     With a ``mesh``, the batch axis is split over its devices (``shard_map``): each device integrates its own
     trajectories with the same per-element program, so the results are those of one device.
     """
     local = functools.partial(
-        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan
+        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan, hold=hold
     )
     if mesh is None:
-        return local(data, state, failed, k0, t0, dt)
+        return local(data, state, failed, k0, t0, dt, U)
     split, same = PartitionSpec(_BATCH), PartitionSpec()
     return jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(same, split, split, same, same, same),
+        in_specs=(same, split, split, same, same, same, split if U is not None and U.ndim == 3 else same),
         out_specs=(split, split, split, split),
         check_vma=False,
-    )(data, state, failed, k0, t0, dt)
+    )(data, state, failed, k0, t0, dt, U)
 
 
 def _columns(x) -> tuple:
@@ -126,7 +141,7 @@ def _all_finite(x):
     return jnp.all(jnp.isfinite(x), axis=-1)
 
 
-def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
+def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, hold):
     problem = combine(data, static)
     like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
     problem = problem.routed(like[0], like[1], t0)
@@ -151,20 +166,27 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
             q, v = jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
         return q, v
 
-    def advance(prob, s, t):
-        s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+    def advance(prob, s, t, u):
+        # with controls the step's input is bound into the problem for the whole step (``with_input``)
+        if u is None:
+            s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+        elif u.ndim == 1:
+            s, ok = jax.vmap(lambda x: integrator.step(with_input(prob, u), x, t, dt))(s)
+        else:
+            s, ok = jax.vmap(lambda x, ui: integrator.step(with_input(prob, ui), x, t, dt))(s, u)
         q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
         return s, ok & _all_finite(q) & _all_finite(v)
 
     def step(carry):
         k, s, failed = carry
         t = t0 + k * dt
-        s_new, good = advance(problem, s, t)
+        u = _knot(U, k, hold)
+        s_new, good = advance(problem, s, t, u)
         if fast:
             # the fast sin/cos give NaN outside their range: redo the whole batch's step exactly, under one
             # batch-level cond, when an element that has not failed before came out non-finite
             redo = jnp.any(~good & (failed < 0))
-            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t), lambda: (s_new, good))
+            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t, u), lambda: (s_new, good))
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed
 
@@ -199,8 +221,8 @@ def _stack_state(state):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch"))
-def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch):
+@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold"))
+def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold):
     """The saves joined into a ``Trajectory`` (multipliers and failure report included) in one compiled call:
     done op by op, this post-processing cost a fresh process more than a short run itself."""
     B = math.prod(batch)
@@ -213,8 +235,18 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
     lam = None
     if problem.constrained:
         problem = problem.routed(qs[0, 0], vs[0, 0], ts[0])
-        over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
-        lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+        if U is None:
+            over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
+            lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+        else:
+            # the multipliers of a saved state are those of the step that starts there (the last knot at the end)
+            knots = jnp.minimum(jnp.arange(S) * save_every // hold, U.shape[-2] - 1)
+            us = U[knots] if U.ndim == 2 else U[:B][:, knots]
+            axis = None if U.ndim == 2 else 0
+            over_batch = jax.vmap(
+                lambda q, v, t, u: solve(with_input(problem, u), q, v, t)[1], in_axes=(0, 0, None, axis)
+            )
+            lam = jax.vmap(over_batch, in_axes=(1, 1, 0, 0 if U.ndim == 2 else 1), out_axes=1)(qs, vs, ts, us)
         lam = lam.reshape(*batch, S, lam.shape[-1])
     failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
     return Trajectory(
@@ -242,6 +274,48 @@ def _batch_mesh(B: int, devices, traced: bool) -> Mesh | None:
     if len(devs) < 2 or (devices is None and B < _MIN_PER_DEVICE * len(devs)):
         return None
     return Mesh(np.asarray(devs), (_BATCH,))
+
+
+def _check_controls(controls, steps: int, dtype):
+    """``controls`` as an array ``(..., K, k)`` of the state's dtype, with ``K`` dividing ``steps``; finite where
+    concrete. Returns ``(U, hold)``, ``hold = steps // K`` the steps each knot is held over."""
+    try:
+        U = jnp.asarray(controls)
+    except TypeError as e:
+        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {e}") from None
+    if not (jnp.issubdtype(U.dtype, jnp.floating) or jnp.issubdtype(U.dtype, jnp.integer)):
+        raise ValueError(f"controls must be real numbers, got dtype {U.dtype}")
+    if U.ndim < 2 or 0 in U.shape:
+        raise ValueError(
+            f"controls must have shape (K, k) (K knots of k inputs) or (..., K, k) with batch axes, got {U.shape}"
+        )
+    K = U.shape[-2]
+    if steps % K:
+        raise ValueError(
+            f"steps={steps} must be a multiple of the number of control knots K={K} (controls shape {U.shape}): "
+            "each knot is held over a whole number of steps"
+        )
+    if not is_tracer(U) and not np.all(np.isfinite(np.asarray(U))):
+        raise ValueError("controls contains non-finite values (NaN or inf)")
+    return U.astype(dtype), steps // K
+
+
+def _check_forces_input(problem: Problem, q, qdot, t, u) -> None:
+    """Refuse forces whose signature does not match ``controls``: ``Q(q, qdot, t, u)`` with, ``Q(q, qdot, t)``
+    without (decided by a trial trace, ``_problem.forces_take_input``)."""
+    takes = forces_take_input(problem, q, qdot, t, u)
+    if u is not None and takes is None:
+        raise ValueError("controls= needs forces Q(q, qdot, t, u) that take the input: pass forces= (or a System's)")
+    if u is not None and not takes:
+        raise ValueError(
+            "controls= was given, but the forces take no input: they accept Q(q, qdot, t) and not "
+            "Q(q, qdot, t, u). Write the forces as Q(q, qdot, t, u) with u the (k,) input row"
+        )
+    if u is None and takes:
+        raise ValueError(
+            "the forces take an input (Q(q, qdot, t, u) and not Q(q, qdot, t)), but no controls= were given: "
+            "pass controls=U, shape (K, k), knot j held over steps j·steps/K … (j+1)·steps/K − 1"
+        )
 
 
 def _pad(x, B_pad: int):
@@ -311,6 +385,7 @@ def simulate(
     max_output_bytes: int | None = None,
     devices=None,
     fast_math: bool | None = None,
+    controls=None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -319,7 +394,8 @@ def simulate(
       q0, qdot0: ``(..., n)``; leading axes are a batch of independent initial conditions.
       dt: step, positive and finite. steps: number of steps (≥ 1). t0: initial time.
       method: ``"rk4"``, ``"variational"`` or an integrator instance (``jl.RK4(...)``, ``jl.Variational(...)``).
-      constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``.
+      constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``, or ``Q(q, qdot, t, u)``
+        with ``controls``.
       velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
       save_every: keep every ``save_every``-th state (must divide ``steps``).
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
@@ -345,6 +421,14 @@ def simulate(
         for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU, also under
         ``jit``, ``grad`` and ``jvp``, but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass
         ``True`` to have it there); ``False``: off.
+      controls: a piecewise-constant input ``U``, shape ``(K, k)`` (``K`` knots of ``k`` inputs, shared by the
+        batch) or ``(..., K, k)`` (batch axes, broadcast against those of ``q0``). ``steps`` must be a multiple of
+        ``K``: knot ``j`` is held over the whole steps ``j·steps/K … (j+1)·steps/K − 1``, so every stage of an RK4
+        step and every substep of a variational step sees the same ``u`` (a zero-order hold, as a DAC does, and
+        RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
+        System's forces may have either signature, and the one that traces with the shapes given (a trial trace
+        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
+        ``U`` in reverse and forward mode, with the same checkpointed memory bound.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -367,18 +451,31 @@ def simulate(
     check_time(t0)
     save_every = check_save_every(save_every, steps)
     plan = _auto_chunk(steps, save_every, checkpoint)
+    U, hold = (None, None) if controls is None else _check_controls(controls, steps, dtype)
+    if U is not None and U.ndim > 2:
+        try:
+            shape = np.broadcast_shapes(q0.shape[:-1], U.shape[:-2])
+        except ValueError:
+            raise ValueError(
+                f"the batch axes of controls {U.shape[:-2]} (shape {U.shape}) and of q0 {q0.shape[:-1]} do not "
+                "broadcast"
+            ) from None
+        q0, qdot0 = (jnp.broadcast_to(x, (*shape, q0.shape[-1])) for x in (q0, qdot0))
+        U = jnp.broadcast_to(U, (*shape, *U.shape[-2:])).reshape(math.prod(shape), *U.shape[-2:])
     batch, n = q0.shape[:-1], q0.shape[-1]
     B = math.prod(batch)
     qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
-    m = check_structure(problem, qf[0], vf[0], t0)
+    u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
+    _check_forces_input(problem, qf[0], vf[0], t0, u_row)
+    m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
     n_saves = steps // save_every
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
-    traced = is_tracer(qf, vf, t0, dt)
-    batched = is_batched(qf, vf, t0, dt, problem)
+    traced = is_tracer(qf, vf, t0, dt, U)
+    batched = is_batched(qf, vf, t0, dt, problem, U)
     if fast_math is None:
         # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
         # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
@@ -400,9 +497,14 @@ def simulate(
     unit = per * (1 if mesh is None else mesh.size)
     B_run = -(-B // unit) * unit
     qf, vf = _pad(qf, B_run), _pad(vf, B_run)
+    per_element = U is not None and U.ndim == 3
+    if per_element:
+        U = _pad(U, B_run)
     if mesh is not None:
         split = NamedSharding(mesh, PartitionSpec(_BATCH))
         qf, vf = jax.device_put(qf, split), jax.device_put(vf, split)
+        if per_element:
+            U = jax.device_put(U, split)
 
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
@@ -419,12 +521,14 @@ def simulate(
                 k,
                 t0,
                 dt,
+                U,
                 static=static,
                 integrator=integrator,
                 steps=size * save_every,
                 save_every=save_every,
                 plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
                 mesh=mesh,
+                hold=hold,
             )
             k = k + size * save_every
             qs.append(q_c)
@@ -435,4 +539,6 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    return _finish(data, tuple(qs), tuple(vs), failed, t0, dt, static=static, save_every=save_every, batch=batch)
+    return _finish(
+        data, tuple(qs), tuple(vs), failed, t0, dt, U, static=static, save_every=save_every, batch=batch, hold=hold
+    )

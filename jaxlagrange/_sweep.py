@@ -12,9 +12,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import check_dt, check_initial_state, check_save_every, check_states, check_steps, check_time
-from ._problem import make_problem
+from ._problem import make_problem, with_input
 from ._pytree import is_tracer
-from ._simulate import simulate
+from ._simulate import _check_controls, _check_forces_input, simulate
 from ._trajectory import Trajectory
 
 _AXIS = "sweep"
@@ -47,26 +47,31 @@ def _pad(x, P_pad: int):
 
 
 @functools.partial(jax.jit, static_argnames=("model", "mesh", "steps", "shared", "options", "treedef"))
-def _sweep_run(leaves, q0, qdot0, t0, dt, *, model, mesh, steps, shared, options, treedef):
+def _sweep_run(leaves, q0, qdot0, t0, dt, U, *, model, mesh, steps, shared, options, treedef):
     opts = dict(options)
     spec = PartitionSpec(_AXIS)
 
     # the runs are vmapped over the parameter values, which L may hide in a closure: simulate could not tell
     opts.setdefault("fast_math", False)
 
-    def one(leaves, q, v):
+    def one(leaves, q, v, u):
         L = model(jax.tree_util.tree_unflatten(treedef, leaves))
-        tr = simulate(L, q, v, dt=dt, steps=steps, t0=t0, check=False, **opts)
+        tr = simulate(L, q, v, dt=dt, steps=steps, t0=t0, check=False, controls=u, **opts)
         return tr.q, tr.qdot, tr.multipliers, tr.ok, tr.failed_at
 
-    def local(leaves, q, v):
-        return jax.vmap(one, in_axes=(0, None if shared else 0, None if shared else 0))(leaves, q, v)
+    # the controls are swept along their leading axis when they have one ((P, K, k)), else shared ((K, k))
+    u_axis = 0 if U is not None and U.ndim == 3 else None
+
+    def local(leaves, q, v, u):
+        axes = (0, None if shared else 0, None if shared else 0, u_axis)
+        return jax.vmap(one, in_axes=axes)(leaves, q, v, u)
 
     q_spec = PartitionSpec() if shared else spec
+    u_spec = PartitionSpec() if u_axis is None else spec
     f = jax.shard_map(
-        local, mesh=mesh, in_specs=([spec] * len(leaves), q_spec, q_spec), out_specs=spec, check_vma=False
+        local, mesh=mesh, in_specs=([spec] * len(leaves), q_spec, q_spec, u_spec), out_specs=spec, check_vma=False
     )
-    return f(leaves, q0, qdot0)
+    return f(leaves, q0, qdot0, U)
 
 
 def sweep(
@@ -79,6 +84,7 @@ def sweep(
     steps: int,
     t0=0.0,
     devices=None,
+    controls=None,
     **simulate_options,
 ) -> Trajectory:
     """Simulate ``model(p)`` for each of ``P`` parameter values ``p``, sharded across devices.
@@ -98,6 +104,9 @@ def sweep(
         ``save_every``, ... passed on to ``jl.simulate`` (they must be hashable).
       devices: the devices to shard over; default ``jax.devices()``, i.e. every local device on one host.
         Each run uses XLA's own ``sin``/``cos`` unless ``fast_math=True`` is passed (see ``jl.simulate``).
+      controls: as in ``jl.simulate`` (the forces then take ``u``): ``(K, k)`` shared by every value, or
+        ``(P, K, k)``, one control sequence per value, swept along with ``params``. (To sweep control sequences
+        alone, sweep a parameter that ``model`` ignores, or call ``jl.simulate`` with ``(P, K, k)`` controls.)
 
     Returns:
       ``Trajectory(t (S,), q (P, S, n), qdot (P, S, n), multipliers (P, S, m) or None)``; ``q``, ``qdot`` and
@@ -118,6 +127,11 @@ def sweep(
     check_dt(dt, dtype)
     check_time(t0)
     check_save_every(simulate_options.get("save_every", 1), steps)
+    U = None
+    if controls is not None:
+        U, _ = _check_controls(controls, steps, dtype)
+        if U.ndim not in (2, 3) or (U.ndim == 3 and U.shape[0] != P):
+            raise ValueError(f"sweep: controls must have shape (K, k) or (P, K, k) with P = {P}, got {U.shape}")
     if q0.ndim == 1:
         shared = True
     elif q0.ndim == 2 and q0.shape[0] == P:
@@ -127,7 +141,7 @@ def sweep(
     if check:
         # the checks of simulate, for every value: structure from the first, values (mass matrix, constraints)
         # for each one that is concrete; inside the sharded call below everything is a tracer
-        _check_values(model, params, P, q0, qdot0, t0, dtype, shared, simulate_options)
+        _check_values(model, params, P, q0, qdot0, t0, dtype, shared, simulate_options, U)
 
     devices = jax.devices() if devices is None else list(devices)
     mesh = Mesh(np.asarray(devices), (_AXIS,))
@@ -136,13 +150,17 @@ def sweep(
     leaves = [_pad(jnp.asarray(x), P_pad) for x in leaves]
     if not shared:
         q0, qdot0 = _pad(q0, P_pad), _pad(qdot0, P_pad)
-    if not is_tracer(leaves, q0, qdot0):
+    if U is not None and U.ndim == 3:
+        U = _pad(U, P_pad)
+    if not is_tracer(leaves, q0, qdot0, U):
         # Place the inputs before the call: with several processes this builds the global arrays from the
         # (identical) host values, and on one host it avoids a resharding copy.
         split = NamedSharding(mesh, PartitionSpec(_AXIS))
         leaves = [jax.device_put(x, split) for x in leaves]
         if not shared:
             q0, qdot0 = jax.device_put(q0, split), jax.device_put(qdot0, split)
+        if U is not None and U.ndim == 3:
+            U = jax.device_put(U, split)
     options = tuple(sorted(simulate_options.items()))
     try:
         qs, vs, lam, ok, failed_at = _sweep_run(
@@ -151,6 +169,7 @@ def sweep(
             qdot0,
             jnp.asarray(t0, dtype),
             jnp.asarray(dt, dtype),
+            U,
             model=model,
             mesh=mesh,
             steps=int(steps),
@@ -161,7 +180,7 @@ def sweep(
     except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
         # the model looks at a parameter's value (``if l <= 0: raise``), so it cannot run on traced values:
         # one simulate per value instead (it compiles once when the model keeps its parameters as data)
-        return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, simulate_options)
+        return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, simulate_options, U)
     save_every = int(simulate_options.get("save_every", 1))
     ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * jnp.arange(steps // save_every + 1, dtype=dtype) * save_every
     if P_pad != P:
@@ -174,7 +193,7 @@ def _value(params, i: int):
     return jax.tree_util.tree_map(lambda x: x[i], params)
 
 
-def _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options) -> None:
+def _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options, U) -> None:
     """``simulate``'s checks for each parameter value whose model can be built from concrete values."""
     names = ("constraints", "forces", "velocity_constraints", "solver")
     parts = {k: options[k] for k in names if k in options}
@@ -183,6 +202,11 @@ def _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options) -> No
     for i in range(P):
         problem = make_problem(model(_value(params, i)), **parts)
         q, v = (q0, qdot0) if shared else (q0[i], qdot0[i])
+        u = None if U is None else (U[0] if U.ndim == 2 else U[i, 0])
+        _check_forces_input(problem, q, v, t, u)
+        if U is not None:
+            # the structure check traces Q(q, qdot, t): the input-taking forces at this value's first knot
+            problem = with_input(problem, u)
         try:
             check_initial_state(problem, q.reshape(1, n), v.reshape(1, n), t)
         except ValueError as e:
@@ -193,7 +217,7 @@ def _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options) -> No
             break
 
 
-def _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options) -> Trajectory:
+def _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options, U) -> Trajectory:
     runs = [
         simulate(
             model(_value(params, i)),
@@ -202,6 +226,7 @@ def _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options) -> 
             dt=dt,
             steps=steps,
             t0=t0,
+            controls=None if U is None else (U if U.ndim == 2 else U[i]),
             **options,
         )
         for i in range(P)

@@ -1,0 +1,184 @@
+"""``controls=``: a piecewise-constant input held over whole steps (``jl.simulate``, ``jl.sweep``).
+
+The oracle is the physics of a zero-order hold: on each knot interval the input is a constant, so the motion is the
+solution of an autonomous ODE restarted at every knot. SciPy's DOP853 at tight tolerances, restarted at each knot,
+integrates the hand-derived double-pendulum equations with a torque; RK4 with the input held over its steps must
+converge to it at order 4 (a step that straddled a knot, or a stage that read the next knot, would drop the order
+to 1).
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import double_pendulum, double_pendulum_eom
+from scipy.integrate import solve_ivp
+
+import jaxlagrange as jl
+
+G = 9.81
+
+
+def torque(q, qdot, t, u):
+    """Generalized forces of two joint torques: ``Q = u``."""
+    return jnp.asarray(u, dtype=q.dtype)
+
+
+def _rhs(_, y, u):
+    # the hand-derived EOM (unit masses and rods): M q̈ = f₀ + τ, so q̈ = q̈₀ + M⁻¹ τ, M = [[2, c], [c, 1]]
+    q, v = y[:2], y[2:]
+    c = np.cos(q[0] - q[1])
+    a = np.asarray(double_pendulum_eom(q, v, G)) + np.array([u[0] - c * u[1], 2 * u[1] - c * u[0]]) / (2 - c * c)
+    return np.concatenate([v, a])
+
+
+@functools.cache
+def _reference():
+    """The held-input motion at every knot time: DOP853 restarted at every knot (one constant input per interval)."""
+    y = np.concatenate([Q0, V0])
+    ys = [y]
+    for j in range(K):
+        sol = solve_ivp(_rhs, (j * T / K, (j + 1) * T / K), y, method="DOP853", rtol=1e-13, atol=1e-13, args=(U50[j],))
+        y = sol.y[:, -1]
+        ys.append(y)
+    return np.array(ys)
+
+
+Q0, V0 = np.array([0.3, -0.2]), np.array([0.0, 0.3])
+K, T = 50, 2.5
+U50 = np.random.default_rng(0).uniform(-1.0, 1.0, (K, 2))
+
+
+@pytest.mark.parametrize("method", ["rk4", "variational"])
+def test_held_input_converges_at_the_integrators_order(method):
+    # 50 torque knots, each held over 2 and then 4 steps: the error against the restarted reference, at every knot
+    # time, falls as dt⁴ for RK4 and dt² for the midpoint variational step (its forcing at the step's midpoint)
+    ref = _reference()
+    order_expected = 4 if method == "rk4" else 2
+    errs = []
+    for hold in (2, 4):
+        steps = hold * K
+        tr = jl.simulate(
+            double_pendulum, Q0, V0, dt=T / steps, steps=steps, method=method, forces=torque, controls=U50,
+            save_every=hold,
+        )
+        y = np.concatenate([np.asarray(tr.q), np.asarray(tr.qdot)], axis=-1)
+        errs.append(np.max(np.abs(y - ref)))
+    order = np.log2(errs[0] / errs[1])
+    assert errs[1] > 1e-10, errs  # well above the reference's own error, so the slope measures the integrator
+    assert order_expected - 0.3 < order < order_expected + 0.3, (errs, order)
+
+
+def _loss(U, steps=60):
+    # checkpoint=True: simulate's √-checkpointed segments, inside which the knots (held 6 steps) are sliced
+    tr = jl.simulate(double_pendulum, Q0, V0, dt=1.0 / steps, steps=steps, forces=torque, controls=U, checkpoint=True,
+                     fast_math=False)
+    return jnp.sum(tr.q[-1] ** 2) + 0.1 * jnp.sum(tr.qdot[:, 1] ** 2) / steps
+
+
+def test_gradient_and_jvp_in_the_controls_match_central_differences():
+    U = jnp.asarray(U50[:10])
+    g = jax.jit(jax.grad(_loss))(U)
+    d = jnp.asarray(np.random.default_rng(1).normal(size=U.shape))
+    h = 1e-5
+    fd = (_loss(U + h * d) - _loss(U - h * d)) / (2 * h)
+    np.testing.assert_allclose(float(jnp.sum(g * d)), float(fd), rtol=1e-6)
+    # forward mode along the same direction, and two single knots by central differences
+    jv = jax.jvp(_loss, (U,), (d,))[1]
+    np.testing.assert_allclose(float(jv), float(fd), rtol=1e-6)
+    for j, i in ((0, 0), (7, 1)):
+        e = jnp.zeros_like(U).at[j, i].set(1.0)
+        fd = (_loss(U + h * e) - _loss(U - h * e)) / (2 * h)
+        np.testing.assert_allclose(float(g[j, i]), float(fd), rtol=1e-5, atol=1e-10)
+
+
+def test_batched_controls_are_independent_runs():
+    # a batch of control sequences from one initial state, and one sequence shared by a batch of states
+    kw = dict(dt=0.05, steps=50, forces=torque, save_every=10, fast_math=False)
+    Ub = np.stack([U50, -U50, 0.5 * U50])
+    tr = jl.simulate(double_pendulum, Q0, V0, controls=Ub, **kw)
+    assert tr.q.shape == (3, 6, 2) and tr.ok.shape == (3,)
+    for b in range(3):
+        one = jl.simulate(double_pendulum, Q0, V0, controls=Ub[b], **kw)
+        np.testing.assert_allclose(tr.q[b], one.q, rtol=0, atol=1e-13)
+    shared = jl.simulate(double_pendulum, np.stack([Q0, 0.5 * Q0]), np.stack([V0, V0]), controls=U50, **kw)
+    one = jl.simulate(double_pendulum, 0.5 * Q0, V0, controls=U50, **kw)
+    np.testing.assert_allclose(shared.q[1], one.q, rtol=0, atol=1e-13)
+
+
+def _padded(q, v, t):
+    # the double pendulum with a long chain of no-op operations: its program is too large for the scalar-entry
+    # route, so it runs on the array route (and the (B, n) layout)
+    x = q[0]
+    for _ in range(60):
+        x = x * 1.0
+    return double_pendulum(q, v, t) + 0.0 * x
+
+
+def test_array_route_and_exact_layout_agree_with_the_fast_loop():
+    kw = dict(dt=0.025, steps=100, forces=torque, controls=U50)
+    fast = jl.simulate(double_pendulum, Q0, V0, **kw)  # scalar entries, struct-of-arrays loop
+    exact = jl.simulate(double_pendulum, Q0, V0, fast_math=False, **kw)  # scalar entries, (B, n) rows
+    arrays = jl.simulate(_padded, Q0, V0, **kw)
+    np.testing.assert_allclose(exact.q, fast.q, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(arrays.q, fast.q, rtol=0, atol=1e-12)
+
+
+def test_constrained_controlled_run_and_its_multipliers():
+    # the plane pendulum in Cartesian coordinates pushed sideways by u: the held push moves it like the angle
+    # form θ̈ = −(g/l) sin θ + u cos θ / (m l); the multipliers are those of the step that starts at each save
+    m, l = 1.0, 1.0
+    L = lambda q, v, t: 0.5 * m * (v @ v) - m * G * q[1]  # noqa: E731
+    C = lambda q, t: jnp.array([q @ q - l**2])  # noqa: E731
+    push = lambda q, v, t, u: jnp.array([u[0], 0.0], dtype=q.dtype)  # noqa: E731
+    Lang = lambda q, v, t: 0.5 * m * l**2 * v[0] ** 2 + m * G * l * jnp.cos(q[0])  # noqa: E731
+    ang = lambda q, v, t, u: jnp.array([u[0] * jnp.cos(q[0]) * l], dtype=q.dtype)  # noqa: E731
+    U = np.array([[0.5], [-1.0], [2.0], [0.0]])
+    th0 = 0.4
+    tr = jl.simulate(L, jnp.array([l * np.sin(th0), -l * np.cos(th0)]), jnp.zeros(2), dt=0.01, steps=200,
+                     constraints=C, forces=push, controls=U, save_every=50)
+    ref = jl.simulate(Lang, jnp.array([th0]), jnp.zeros(1), dt=0.01, steps=200, forces=ang, controls=U, save_every=50)
+    np.testing.assert_allclose(np.arctan2(tr.q[:, 0], -tr.q[:, 1]), ref.q[:, 0], atol=1e-8)
+    assert bool(tr.ok) and tr.multipliers.shape == (5, 1)
+    # λ at the save after 50 steps is that of knot 1 (u = −1) at that state
+    lam = jl.multipliers(L, C, lambda q, v, t: push(q, v, t, U[1]))(tr.q[1], tr.qdot[1], tr.t[1])
+    np.testing.assert_allclose(tr.multipliers[1], lam, rtol=1e-12)
+
+
+def test_sweep_over_control_sequences():
+    # one control sequence per parameter value, swept together; the same as one simulate each
+    model = lambda g: jl.System(lambda q, v, t: double_pendulum(q, v, t, g=g), forces=torque)  # noqa: E731
+    gs = jnp.array([9.81, 9.0])
+    Ub = np.stack([U50, -U50])
+    tr = jl.sweep(model, gs, Q0, V0, dt=0.05, steps=50, controls=Ub, save_every=25)
+    for i in range(2):
+        one = jl.simulate(model(gs[i]), Q0, V0, dt=0.05, steps=50, controls=Ub[i], save_every=25, fast_math=False)
+        np.testing.assert_allclose(tr.q[i], one.q, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="controls must have shape"):
+        jl.sweep(model, gs, Q0, V0, dt=0.05, steps=50, controls=np.stack([U50] * 3))
+
+
+def test_mismatched_forces_and_bad_controls_are_refused():
+    kw = dict(dt=0.025, steps=100)
+    no_input = lambda q, v, t: -0.1 * v  # noqa: E731
+    with pytest.raises(ValueError, match="forces take no input"):
+        jl.simulate(double_pendulum, Q0, V0, forces=no_input, controls=U50, **kw)
+    with pytest.raises(ValueError, match="no controls= were given"):
+        jl.simulate(double_pendulum, Q0, V0, forces=torque, **kw)
+    with pytest.raises(ValueError, match="no controls= were given"):  # a System's own forces too
+        jl.simulate(jl.System(double_pendulum, forces=torque), Q0, V0, **kw)
+    with pytest.raises(ValueError, match="needs forces"):
+        jl.simulate(double_pendulum, Q0, V0, controls=U50, **kw)
+    with pytest.raises(ValueError, match="multiple of the number of control knots K=30"):
+        jl.simulate(double_pendulum, Q0, V0, forces=torque, controls=np.zeros((30, 2)), **kw)
+    with pytest.raises(ValueError, match="shape \\(K, k\\)"):
+        jl.simulate(double_pendulum, Q0, V0, forces=torque, controls=np.zeros(50), **kw)
+    with pytest.raises(ValueError, match="non-finite"):
+        jl.simulate(double_pendulum, Q0, V0, forces=torque, controls=np.full((50, 2), np.nan), **kw)
+    with pytest.raises(ValueError, match="do not broadcast"):
+        jl.simulate(double_pendulum, np.zeros((2, 2)), np.zeros((2, 2)), forces=torque, controls=np.zeros((3, 50, 2)),
+                    **kw)
+    with pytest.raises(ValueError, match="must return shape \\(2,\\)"):  # the held forces' shape is checked
+        jl.simulate(double_pendulum, Q0, V0, forces=lambda q, v, t, u: u, controls=np.zeros((50, 3)), **kw)
