@@ -45,6 +45,7 @@ from ._progress import NoProgressMeter as NoProgressMeter
 from ._progress import TqdmProgressMeter as TqdmProgressMeter
 from ._project import project as project
 from ._simulate import simulate as simulate
+from ._state_space import state_space as state_space
 from ._sweep import sweep as sweep
 from ._system import System as System
 from ._trajectory import SimulationError as SimulationError

@@ -8,6 +8,7 @@ it could be trusted; the first failed step of each trajectory is kept in the car
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -221,8 +222,8 @@ def _stack_state(state):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold"))
-def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold):
+@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold", "first"))
+def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold, first):
     """The saves joined into a ``Trajectory`` (multipliers and failure report included) in one compiled call:
     done op by op, this post-processing cost a fresh process more than a short run itself."""
     B = math.prod(batch)
@@ -230,7 +231,9 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
     vs = jnp.concatenate(v_parts, axis=1)[:B]
     failed = failed[:B]
     S, n = qs.shape[1], qs.shape[2]
-    ts = t0 + dt * jnp.arange(S, dtype=qs.dtype) * save_every
+    # saved index i is the state after step first + i · save_every
+    steps_at = first + jnp.arange(S) * save_every
+    ts = t0 + dt * steps_at.astype(qs.dtype)
     problem = combine(data, static).replace(fast_math=False)
     lam = None
     if problem.constrained:
@@ -240,7 +243,7 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
             lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
         else:
             # the multipliers of a saved state are those of the step that starts there (the last knot at the end)
-            knots = jnp.minimum(jnp.arange(S) * save_every // hold, U.shape[-2] - 1)
+            knots = jnp.minimum(steps_at // hold, U.shape[-2] - 1)
             us = U[knots] if U.ndim == 2 else U[:B][:, knots]
             axis = None if U.ndim == 2 else 0
             over_batch = jax.vmap(
@@ -248,7 +251,8 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
             )
             lam = jax.vmap(over_batch, in_axes=(1, 1, 0, 0 if U.ndim == 2 else 1), out_axes=1)(qs, vs, ts, us)
         lam = lam.reshape(*batch, S, lam.shape[-1])
-    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
+    # the first save at or after the failed step (the first save, for a failure in the transient)
+    failed_at = jnp.where(failed < 0, -1, jnp.maximum(0, failed - first + save_every - 1) // save_every)
     return Trajectory(
         ts,
         qs.reshape(*batch, S, n),
@@ -274,6 +278,42 @@ def _batch_mesh(B: int, devices, traced: bool) -> Mesh | None:
     if len(devs) < 2 or (devices is None and B < _MIN_PER_DEVICE * len(devs)):
         return None
     return Mesh(np.asarray(devs), (_BATCH,))
+
+
+@dataclasses.dataclass(frozen=True)
+class FromStep:
+    """``save_from`` given as the step index of the first save (``jl.sweep`` resolves the time once, outside its
+    compiled call, where ``t0`` and ``dt`` are traced)."""
+
+    step: int
+
+
+def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
+    """``(first, n_saves)`` for ``save_from``: ``first`` the first step ``k`` whose grid time ``t0 + k dt`` is
+    ``≥ save_from`` (a time within ``10⁻⁹`` steps of a grid time counts as that grid time, so that ``save_from=1.0``
+    with ``dt=0.01`` is step 100, not 101 by rounding), then ``n_saves`` saves every ``save_every`` steps up to
+    ``steps``. ``save_every`` need not divide ``steps``: the run ends at the last save."""
+    if not isinstance(save_every, (int, np.integer)) or isinstance(save_every, bool) or save_every < 1:
+        raise ValueError(f"save_every must be a positive integer, got {save_every!r}")
+    if isinstance(save_from, FromStep):
+        return save_from.step, (steps - save_from.step) // int(save_every)
+    if is_tracer(save_from, t0, dt):
+        raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
+    try:
+        ts = float(save_from)
+    except (TypeError, ValueError):
+        raise ValueError(f"save_from must be a finite real number (a time), got {save_from!r}") from None
+    if not math.isfinite(ts):
+        raise ValueError(f"save_from must be finite, got {save_from!r}")
+    t0, dt = float(t0), float(dt)
+    end = t0 + steps * dt
+    x = (ts - t0) / dt
+    first = 0 if x <= 0 else (round(x) if abs(x - round(x)) <= 1e-9 * max(1.0, abs(x)) else math.ceil(x))
+    if first > steps:
+        raise ValueError(
+            f"save_from={save_from!r} is beyond the end of the run (t0 + steps·dt = {end:g}): nothing would be saved"
+        )
+    return first, (steps - first) // int(save_every)
 
 
 def _check_controls(controls, steps: int, dtype):
@@ -386,6 +426,7 @@ def simulate(
     devices=None,
     fast_math: bool | None = None,
     controls=None,
+    save_from=None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -397,7 +438,7 @@ def simulate(
       constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``, or ``Q(q, qdot, t, u)``
         with ``controls``.
       velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
-      save_every: keep every ``save_every``-th state (must divide ``steps``).
+      save_every: keep every ``save_every``-th state (must divide ``steps``, except with ``save_from``).
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
         (any invertible ``M``), ``"pinv"`` (least squares).
       checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
@@ -429,10 +470,16 @@ def simulate(
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
         by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
         ``U`` in reverse and forward mode, with the same checkpointed memory bound.
+      save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
+        ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
+        beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
+        (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
+        times; ``failed_at`` is 0 for a failure in the transient.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-      failed_at (...))``, ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``. A trajectory whose
+      failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
+      in the dtype of ``q0``/``qdot0``. A trajectory whose
       state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
       ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
@@ -449,8 +496,12 @@ def simulate(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
-    save_every = check_save_every(save_every, steps)
-    plan = _auto_chunk(steps, save_every, checkpoint)
+    if save_from is None:
+        save_every = check_save_every(save_every, steps)
+        first, n_saves = 0, steps // save_every
+    else:
+        first, n_saves = save_grid(save_from, t0, dt, steps, save_every)
+    plan = _auto_chunk(n_saves * save_every, save_every, checkpoint) if n_saves else None
     U, hold = (None, None) if controls is None else _check_controls(controls, steps, dtype)
     if U is not None and U.ndim > 2:
         try:
@@ -470,7 +521,6 @@ def simulate(
     u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
     _check_forces_input(problem, qf[0], vf[0], t0, u_row)
     m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
-    n_saves = steps // save_every
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
@@ -513,6 +563,28 @@ def simulate(
     qs, vs = [qf[:, None]], [vf[:, None]]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
     try:
+        if first:
+            # the transient: one save of its last state, the steps in between in a scan with no outputs
+            state, failed, q_c, v_c = _run(
+                data,
+                state,
+                failed,
+                k,
+                t0,
+                dt,
+                U,
+                static=static,
+                integrator=integrator,
+                steps=first,
+                save_every=first,
+                plan=_auto_chunk(first, first, checkpoint),
+                mesh=mesh,
+                hold=hold,
+            )
+            k = k + first
+            qs, vs = [q_c], [v_c]
+            if handle is not None:
+                handle.update(int(k))
         for size in sizes:
             state, failed, q_c, v_c = _run(
                 data,
@@ -540,5 +612,16 @@ def simulate(
         if handle is not None:
             handle.close()
     return _finish(
-        data, tuple(qs), tuple(vs), failed, t0, dt, U, static=static, save_every=save_every, batch=batch, hold=hold
+        data,
+        tuple(qs),
+        tuple(vs),
+        failed,
+        t0,
+        dt,
+        U,
+        static=static,
+        save_every=save_every,
+        batch=batch,
+        hold=hold,
+        first=first,
     )

@@ -14,7 +14,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ._checks import check_dt, check_initial_state, check_save_every, check_states, check_steps, check_time
 from ._problem import make_problem, with_input
 from ._pytree import is_tracer
-from ._simulate import _check_controls, _check_forces_input, simulate
+from ._simulate import FromStep, _check_controls, _check_forces_input, save_grid, simulate
 from ._trajectory import Trajectory
 
 _AXIS = "sweep"
@@ -101,7 +101,7 @@ def sweep(
       params: pytree of arrays with leading axis ``P``.
       q0, qdot0: ``(n,)`` shared by all values, or ``(P, n)`` one initial state per value.
       dt, steps, t0: as in ``jl.simulate``. simulate_options: ``method``, ``constraints``, ``forces``,
-        ``save_every``, ... passed on to ``jl.simulate`` (they must be hashable).
+        ``save_every``, ``save_from``, ... passed on to ``jl.simulate`` (they must be hashable).
       devices: the devices to shard over; default ``jax.devices()``, i.e. every local device on one host.
         Each run uses XLA's own ``sin``/``cos`` unless ``fast_math=True`` is passed (see ``jl.simulate``).
       controls: as in ``jl.simulate`` (the forces then take ``u``): ``(K, k)`` shared by every value, or
@@ -126,7 +126,14 @@ def sweep(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
-    check_save_every(simulate_options.get("save_every", 1), steps)
+    save_every = simulate_options.get("save_every", 1)
+    if simulate_options.get("save_from") is None:
+        save_every = check_save_every(save_every, steps)
+        first, n_saves = 0, steps // save_every
+    else:
+        first, n_saves = save_grid(simulate_options["save_from"], t0, dt, steps, save_every)
+        # resolved here, where t0 and dt are concrete (inside the compiled sweep they are traced)
+        simulate_options = dict(simulate_options, save_from=FromStep(first))
     U = None
     if controls is not None:
         U, _ = _check_controls(controls, steps, dtype)
@@ -181,8 +188,7 @@ def sweep(
         # the model looks at a parameter's value (``if l <= 0: raise``), so it cannot run on traced values:
         # one simulate per value instead (it compiles once when the model keeps its parameters as data)
         return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, simulate_options, U)
-    save_every = int(simulate_options.get("save_every", 1))
-    ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * jnp.arange(steps // save_every + 1, dtype=dtype) * save_every
+    ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * (first + jnp.arange(n_saves + 1, dtype=dtype) * save_every)
     if P_pad != P:
         qs, vs, ok, failed_at = qs[:P], vs[:P], ok[:P], failed_at[:P]
         lam = None if lam is None else lam[:P]

@@ -6,7 +6,8 @@
   all in generalized coordinates (angles);
 - ``cartesian``: the constrained Cartesian twins of the pendulums, with Lagrange multipliers;
 - ``em``: a charged particle in an electromagnetic field, with gauge transformations;
-- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed.
+- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed;
+- ``control``: systems whose forces take an input ``u`` (the cart-pole), for ``controls=`` and ``jl.state_space``.
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
 conditions. Physical parameters are data (a new value does not recompile a simulation).
@@ -18,6 +19,7 @@ from collections.abc import Callable
 
 from . import cartesian as cartesian
 from . import central as central
+from . import control as control
 from . import em as em
 from . import free as free
 from . import nonholonomic as nonholonomic
@@ -29,6 +31,7 @@ from .cartesian import sliding_pendulum_cartesian as sliding_pendulum_cartesian
 from .cartesian import spherical_pendulum_cartesian as spherical_pendulum_cartesian
 from .central import helium as helium
 from .central import planets as planets
+from .control import cart_pole as cart_pole
 from .em import charged_particle as charged_particle
 from .em import gauge_transform as gauge_transform
 from .free import free_particle as free_particle
@@ -65,6 +68,7 @@ _CATALOG: dict[str, Callable] = {
     "driven_pendulum_cartesian": driven_pendulum_cartesian,
     "knife_edge": knife_edge,
     "rolling_disk": rolling_disk,
+    "cart_pole": cart_pole,
 }
 
 

@@ -98,6 +98,14 @@ def sym_damped(p):
     return qs, vs, t, L, None, [-p["b"] * vs[0]]
 
 
+def sym_cart_pole(p):
+    # Cart m_c at x, bob m_p at (x + l sin φ, −l cos φ); no input (u = None): unforced.
+    (x, f), (xd, fd), t = _coords(2)
+    mc, mp, l, g = p["mc"], p["mp"], p["l"], p["g"]
+    T = HALF * mc * xd**2 + HALF * mp * ((xd + l * sp.cos(f) * fd) ** 2 + (l * sp.sin(f) * fd) ** 2)
+    return (x, f), (xd, fd), t, T + mp * g * l * sp.cos(f), None, None
+
+
 def sym_double(p):
     # Seed: T₁ = ½ m₁ l₁² θ̇₁², T₂ = ½ m₂ [l₁² θ̇₁² + l₂² θ̇₂² + 2 l₁ l₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂],
     # V = −m₁ g l₁ cos θ₁ − m₂ g (l₁ cos θ₁ + l₂ cos θ₂).
@@ -222,6 +230,7 @@ CASES = {
     ),
     "helium": (sym_helium, {"m": 1.1, "q": -0.9, "Q": 2.2}, {}),
     "plane_pendulum": (sym_plane, {"m": 1.3, "l": 0.7, "g": 9.5}, {}),
+    "cart_pole": (sym_cart_pole, {"mc": 1.3, "mp": 0.4, "l": 0.7, "g": 9.6}, {}),
     "damped_pendulum": (sym_damped, {"m": 1.3, "l": 0.7, "g": 9.5, "b": 0.4}, {}),
     "double_pendulum": (sym_double, {"m1": 1.3, "m2": 0.6, "l1": 1.1, "l2": 0.7, "g": 9.7}, {}),
     "sliding_pendulum": (sym_sliding, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),

@@ -182,3 +182,44 @@ def test_mismatched_forces_and_bad_controls_are_refused():
                     **kw)
     with pytest.raises(ValueError, match="must return shape \\(2,\\)"):  # the held forces' shape is checked
         jl.simulate(double_pendulum, Q0, V0, forces=lambda q, v, t, u: u, controls=np.zeros((50, 3)), **kw)
+
+
+def test_save_from_keeps_the_tail_of_the_full_run():
+    # saving from t_s is the full run sliced at the first grid time ≥ t_s, then every save_every steps
+    full = jl.simulate(double_pendulum, Q0, V0, dt=0.05, steps=60, fast_math=False)
+    tail = jl.simulate(double_pendulum, Q0, V0, dt=0.05, steps=60, fast_math=False, save_from=1.02, save_every=7)
+    k = 21  # the first grid time ≥ 1.02 is 21 · 0.05 = 1.05; then 28, 35, …, 56 (the run ends at the last save)
+    np.testing.assert_array_equal(np.asarray(tail.t), np.asarray(full.t[k::7]))
+    np.testing.assert_allclose(tail.q, full.q[k::7], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(tail.qdot, full.qdot[k::7], rtol=0, atol=1e-14)
+    # a grid time itself is the first save (1.0 = 20 · 0.05, not 21 by rounding), and gradients flow through
+    exact = jl.simulate(double_pendulum, Q0, V0, dt=0.05, steps=60, fast_math=False, save_from=1.0, save_every=10)
+    np.testing.assert_allclose(exact.q, full.q[20::10], rtol=0, atol=1e-14)
+    # with controls and in a sweep: the same slice
+    kw = dict(dt=0.05, steps=50, forces=torque, fast_math=False)
+    fullc = jl.simulate(double_pendulum, Q0, V0, controls=U50, **kw)
+    tailc = jl.simulate(double_pendulum, Q0, V0, controls=U50, save_from=2.0, save_every=5, **kw)
+    np.testing.assert_allclose(tailc.q, fullc.q[40::5], rtol=0, atol=1e-14)
+    model = lambda g: jl.System(lambda q, v, t: double_pendulum(q, v, t, g=g))  # noqa: E731
+    sw = jl.sweep(model, jnp.array([9.81, 9.0]), Q0, V0, dt=0.05, steps=60, save_from=1.02, save_every=7)
+    np.testing.assert_allclose(np.asarray(sw.t), np.asarray(tail.t), rtol=1e-15)
+    np.testing.assert_allclose(sw.q[0], tail.q, rtol=0, atol=1e-13)
+
+
+def test_save_from_gradient_and_errors():
+    def loss(a, **kw):
+        tr = jl.simulate(double_pendulum, Q0 * a, V0, dt=0.05, steps=40, fast_math=False, **kw)
+        return jnp.sum(tr.q[..., 0] ** 2)
+
+    # reverse mode through the transient (a loop without outputs) against central differences
+    g = jax.grad(lambda a: loss(a, save_from=1.0, save_every=10))(1.0)
+    h = 1e-6
+    fd = (loss(1.0 + h, save_from=1.0, save_every=10) - loss(1.0 - h, save_from=1.0, save_every=10)) / (2 * h)
+    np.testing.assert_allclose(g, fd, rtol=1e-7)
+    kw = dict(dt=0.05, steps=40)
+    with pytest.raises(ValueError, match="beyond the end"):
+        jl.simulate(double_pendulum, Q0, V0, save_from=2.5, **kw)
+    with pytest.raises(ValueError, match="finite"):
+        jl.simulate(double_pendulum, Q0, V0, save_from=np.nan, **kw)
+    with pytest.raises(ValueError, match="save_from must be a finite real"):
+        jl.simulate(double_pendulum, Q0, V0, save_from="late", **kw)
