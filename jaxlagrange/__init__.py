@@ -37,6 +37,8 @@ from ._lyapunov import lyapunov_exponent as lyapunov_exponent
 from ._motion import accelerations as accelerations
 from ._motion import constraint_forces as constraint_forces
 from ._motion import multipliers as multipliers
+from ._poincare import PoincareSection as PoincareSection
+from ._poincare import poincare_section as poincare_section
 from ._plot import animate as animate
 from ._plot import plot_fit as plot_fit
 from ._plot import plot_trajectory as plot_trajectory
