@@ -21,6 +21,7 @@ from ._dynamics import momenta as momenta
 from ._fit import FitResult as FitResult
 from ._fit import default_optimizer as default_optimizer
 from ._fit import fit as fit
+from ._fit_result import IdentifiabilityWarning as IdentifiabilityWarning
 from ._forces import rayleigh as rayleigh
 from ._hamiltonian import hamilton_equations as hamilton_equations
 from ._hamiltonian import hamiltonian as hamiltonian

@@ -86,10 +86,11 @@ def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     assert set(res.grad_norm) == {"m2", "l2"} and res.wall_time > 0
     assert res.initial_states.q.shape == (30, 2)
     lbfgs = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True, optimizer="lbfgs")
-    assert lbfgs.steps == 40 and lbfgs.jacobian is None
-    assert res.loss <= lbfgs.loss * (1 + 1e-9)
-    for key, err in rel_errors(res.params).items():
-        assert err <= rel_errors(lbfgs.params)[key] + 1e-7
+    assert lbfgs.steps == 40 and lbfgs.jacobian == "fwd"  # the Jacobian at the returned point, for every optimizer
+    # LM stops within gtol = 0.01 standard errors of the minimum: no further than that from where L-BFGS ends
+    assert res.loss <= lbfgs.loss * (1 + 1e-6)
+    for key in ("m2", "l2"):
+        assert abs(float(res.params[key]) - float(lbfgs.params[key])) < 0.05 * float(res.stderr[key])
     # the Gauss–Newton uncertainty is the same whichever optimizer found the minimum
     np.testing.assert_allclose(lbfgs.covariance, res.covariance, rtol=1e-4)
 
@@ -293,7 +294,7 @@ def test_warns_when_the_loss_ignores_parameters():
         jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": 2.0}), {"k": 1.5}, obs, dt=0.05, steps=2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5}, obs, dt=0.05, steps=2)
+        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5}, obs, dt=0.05, steps=50)
 
 
 def test_bad_inputs():

@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from .._fit import _grid_indices, _windows
 from .._integrators import METHODS
+from .._shooting import grid_indices as _grid_indices
+from .._shooting import window_plan as _windows
 from ._load import Source, build, check_param_name, convert, load_data, resolve_system, signature, split_param
 from ._options import CLIError, output, positive_float, positive_int, progress_options
 from ._output import STDERR, say, shown, warn, write
@@ -26,7 +27,8 @@ def register(sub, common) -> None:
         help="fit parameters of a system to a trajectory file",
         description="Fit the parameters named by --fit so that SYSTEM reproduces the trajectory in --data, with"
         " jl.fit (multiple shooting: windows of --window observation intervals, each integrated from its own"
-        " observed state; Levenberg–Marquardt, Gauss–Newton, L-BFGS or Adam on the squared misfit). The model is"
+        " observed state; Levenberg–Marquardt, Gauss–Newton, L-BFGS or Adam on the squared misfit). The table gives"
+        " standard errors, 95% Student-t intervals and whether the data determine each parameter. The model is"
         " the factory called with the fitted values and the fixed --param values"
         " (the factory's defaults for the rest).",
     )
@@ -62,7 +64,7 @@ def register(sub, common) -> None:
     p.add_argument("--positive", action="store_true", help="fit the parameters as exp(u): they stay positive")
     p.add_argument(
         "--optimizer", choices=("auto", "levenberg_marquardt", "gauss_newton", "lbfgs", "adam"), default="auto",
-        help="auto (default: Levenberg–Marquardt for up to 64 fitted numbers, else L-BFGS), levenberg_marquardt, "
+        help="auto (default: Levenberg–Marquardt for up to 500 parameters, else L-BFGS), levenberg_marquardt, "
         "gauss_newton, lbfgs (with a line search), or adam (with a cosine schedule, for many parameters)",
     )  # fmt: skip
     p.add_argument(
@@ -290,6 +292,9 @@ def main(args) -> int:
             "optimizer": res.optimizer, **({"learning_rate": learning_rate} if args.optimizer == "adam" else {}),
             "stderr": {k: np.asarray(v).tolist() for k, v in res.stderr.items()},
             "covariance": np.asarray(res.covariance).tolist(), "unidentified": list(res.unidentified),
+            "interval95": {k: [np.asarray(b).tolist() for b in v] for k, v in res.interval(0.95).items()},
+            "identifiability": {k: np.asarray(v).tolist() for k, v in res.identifiability.items()},
+            "converged": bool(res.converged), "convergence": res.convergence._asdict(),
             "version": jl.__version__,
         }  # fmt: skip
         text = json.dumps(record, indent=2, allow_nan=True) + "\n"
@@ -307,18 +312,45 @@ def main(args) -> int:
 
 
 def _table(names, start, fitted, res, in_file: dict) -> None:
+    """One row per fitted entry: start, fitted value, standard error, the 95 % Student-t interval, whether the data
+    determine it (``determined``, ``weak``: relative standard error above 1 or at the noise level, ``undetermined``),
+    the value in the data file, and the gradient norm."""
     rows = []
+    ci = res.interval(0.95) if res.stderr is not None else None
     for name in names:
         s0, f1 = np.atleast_1d(start[name]), np.atleast_1d(fitted[name])
         g = np.atleast_1d(np.asarray(res.grad_norm[name]))
         err = np.atleast_1d(np.asarray(res.stderr[name], dtype=float)) if res.stderr is not None else None
         ref = np.atleast_1d(np.asarray(in_file[name], dtype=float)) if name in in_file else None
+        lo, hi = (np.atleast_1d(np.asarray(b, dtype=float)) for b in ci[name]) if ci is not None else (None, None)
+        status = np.atleast_1d(np.asarray(res.identifiability[name])) if res.identifiability is not None else None
         for i in range(f1.size):
             label = name if np.ndim(start[name]) == 0 else f"{name}[{i}]"
             file_value = f"{ref[i]:.8g}" if ref is not None and ref.size == f1.size else "-"
             pm = "-" if err is None else ("undetermined" if not np.isfinite(err[i]) else f"{err[i]:.2g}")
-            rows.append((label, f"{s0[i]:.8g}", f"{f1[i]:.10g}", pm, file_value, f"{g[min(i, g.size - 1)]:.2g}"))
-    header = ("parameter", "start", "fitted", "± stderr", "in data file", "|grad|")
-    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(6)]
+            interval = "-" if lo is None or not np.isfinite(err[i]) else f"[{lo[i]:.6g}, {hi[i]:.6g}]"
+            state = "-" if status is None else str(status[i])
+            rows.append(
+                (
+                    label,
+                    f"{s0[i]:.8g}",
+                    f"{f1[i]:.10g}",
+                    pm,
+                    interval,
+                    state,
+                    file_value,
+                    f"{g[min(i, g.size - 1)]:.2g}",
+                )
+            )
+    header = ("parameter", "start", "fitted", "± stderr", "95% interval", "status", "in data file", "|grad|")
+    widths = [max(len(r[j]) for r in [header, *rows]) for j in range(len(header))]
     for r in [header, *rows]:
-        say(f"{r[0]:<{widths[0]}}  " + "  ".join(f"{r[j]:>{widths[j]}}" for j in range(1, 6)))
+        say(f"{r[0]:<{widths[0]}}  " + "  ".join(f"{r[j]:>{widths[j]}}" for j in range(1, len(header))))
+    c = res.convergence
+    if c is not None:
+        say(
+            f"converged ({c.reason}): the Gauss–Newton step left is {c.offset:.2g} standard errors"
+            if res.converged
+            else f"NOT converged ({c.reason}; step left {c.offset:.2g} standard errors > {c.gtol:g}): the standard"
+            " errors and intervals are computed away from an optimum"
+        )
