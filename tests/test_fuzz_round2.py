@@ -1,6 +1,12 @@
 """The second fuzzing pass (issue 20): each case as the fuzzer wrote it, now a clear ValueError or the correct
 result. Grouped by module; compiled functions are shared and step counts tiny."""
 
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,3 +193,65 @@ def test_neural_network_of_another_n_is_named():
         assert jnp.shape(model(jnp.ones(2), jnp.ones(2), 0.0)) == ()
         with pytest.raises(ValueError, match=f"{name}: the network takes inputs of size .*another number of coord"):
             model(jnp.ones(3), jnp.ones(3), 0.0)
+
+
+def test_project_on_an_unreachable_surface_without_numpy_warnings():
+    # C = q₀² + 1 has no real zero: Newton diverges to NaN; the refusal came with NumPy's "All-NaN axis" warning
+    import warnings
+
+    C = lambda q, t: jnp.array([q[0] ** 2 + 1.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ValueError, match="project: the constraint surface was not reached.*not finite"):
+            jl.project(oscillator, C, jnp.array([1.0, 0.0]), jnp.zeros(2))
+
+
+# --- the command line ---------------------------------------------------------------------------------------------
+
+
+def cli(capsys, *argv):
+    from jaxlagrange.cli import main
+
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        # the noise for 10¹² initial states was drawn before any size check: a 16-line _ArrayMemoryError traceback
+        (["run", "plane_pendulum", "--batch", "1000000000000", "--steps", "10"], "the output would take .* TB"),
+        (["run", "plane_pendulum", "--batch", "2", "--seed", "-1", "--steps", "10"], "argument --seed: must be"),
+        (["sweep", "planets", "--param", "masses=1,2", "--steps", "10"], "cannot sweep masses: it is a tuple"),
+        (["run", "plane_pendulum", "--steps", "10", "--out", "/proc/x.npz"], "argument --out: cannot write"),
+    ],
+    ids=["batch", "seed", "tuple", "proc"],
+)
+def test_cli_refuses_before_the_run(capsys, argv, match):
+    rc, out, err = cli(capsys, *argv)
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+    assert re.search(match, err), err
+    if argv[0] == "run" and "--batch" in argv and "1000000000000" in argv:
+        # the CLI has --save-every, not the library's max_output_bytes
+        assert "max_output_bytes" not in err and "--save-every" in err
+
+
+def test_cli_output_size_refusal_names_cli_options(capsys):
+    # 10⁵ trajectories × 10⁸ saved states: refused by the library inside the run; the message named max_output_bytes
+    rc, _, err = cli(capsys, "run", "plane_pendulum", "--batch", "100000", "--steps", "100000000", "--save-every", "1")
+    assert rc == 2 and "max_output_bytes" not in err and "--save-every" in err, err
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_cli_stdout_on_a_full_device_still_writes_the_file(tmp_path):
+    # `> /dev/full` made the first print raise OSError (ENOSPC): a traceback, and f.npz never written
+    out = tmp_path / "f.npz"
+    with open("/dev/full", "w") as full:
+        run = subprocess.run(
+            [sys.executable, "-m", "jaxlagrange", "run", "plane_pendulum", "--steps", "10", "--out", str(out)],
+            stdout=full, stderr=subprocess.PIPE, text=True, timeout=120, cwd=Path(__file__).resolve().parents[1],
+        )  # fmt: skip
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
+    assert "cannot write to stdout" in run.stderr
+    assert jl.load_trajectory(out)[0].q.shape == (11, 1)

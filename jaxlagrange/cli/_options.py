@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 
 import numpy as np
 
@@ -69,6 +70,36 @@ def positive_int(text: str) -> int:
     return value
 
 
+def nonneg_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid integer {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text}")
+    return value
+
+
+def _probe(path: str) -> None:
+    """Create (and drop) a file in ``path``'s folder: permissions alone do not tell, e.g. ``/proc`` looks writable
+    to root and takes no new files, and finding that out after the run would lose the run."""
+    import tempfile
+
+    directory = os.path.dirname(os.path.abspath(path))
+    try:
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError as e:
+        raise ValueError(f"cannot write {path!r}: cannot create files in {directory!r} ({e.strerror or e})") from None
+
+
+def size_message(message: str) -> str:
+    """The library's output-size refusal in command-line terms: the CLI has ``--save-every``, ``--steps`` and
+    ``--batch``, not ``max_output_bytes``."""
+    message = re.sub(r"save_every=(\d+)", r"--save-every \1", message).replace("save_every", "--save-every")
+    return message.replace(", or raise max_output_bytes", ", or run fewer --steps or a smaller --batch")
+
+
 def output(kind: str):
     """An argparse type for an output file of ``kind`` (``"npz"``, ``"json"``, ``"figure"``, ``"gif"``): the
     folder must exist and be writable, and the extension must name a format that is written."""
@@ -86,6 +117,7 @@ def output(kind: str):
                 what = {"npz": "the trajectory as .npz", "json": "the fitted parameters as JSON"}[kind]
                 raise ValueError(f"{path!r}: this option writes {what}; name the file FILE.{kind}")
             check_writable(path)
+            _probe(path)
         except ValueError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
         return path

@@ -1,6 +1,7 @@
 """What the command prints, and how: streams that survive a reader that has gone, and number formatting.
 
-``jaxlagrange run ... --out f.npz | head -1`` closes stdout after one line. Python ignores SIGPIPE, so the next
+``jaxlagrange run ... --out f.npz | head -1`` closes stdout after one line (and ``> /dev/full`` fails every write
+with ``ENOSPC``). Python ignores SIGPIPE, so the next
 write raises ``BrokenPipeError``; letting it propagate would stop the command before it writes ``f.npz``. Here the
 stream is pointed at ``/dev/null`` instead (as the Python documentation advises for SIGPIPE) and the command goes
 on: its files are written and its exit status is that of the work, not of the reader.
@@ -30,15 +31,28 @@ class _Survivor:
             stream.write(text)
             stream.flush()
         except BrokenPipeError:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(devnull, stream.fileno())
-            os.close(devnull)
+            self._drop(stream)
+        except OSError as e:  # a full disk (> /dev/full), a revoked terminal: said once on stderr, the work goes on
+            self._drop(stream)
+            if self.name == "stdout":
+                warn(f"cannot write to stdout ({e.strerror or e}); the files are still written")
         return len(text)
+
+    @staticmethod
+    def _drop(stream) -> None:
+        """Send the stream's descriptor to ``/dev/null``; what its buffer holds goes there at the next flush."""
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stream.fileno())
+        os.close(devnull)
+        try:
+            stream.flush()
+        except OSError:
+            pass
 
     def flush(self) -> None:
         try:
             self._stream().flush()
-        except BrokenPipeError:
+        except OSError:
             self.write("")
 
     def isatty(self) -> bool:

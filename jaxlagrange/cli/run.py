@@ -15,7 +15,8 @@ from .._diagnostics import conservation, constraint_values, energies, momenta_al
 from .._plot import _coord_names
 from .._progress import AbstractProgressMeter, NoProgressMeter, TqdmProgressMeter
 from ._load import build, parse_params, resolve_system
-from ._options import CLIError, nonneg_float, output, positive_int, progress_options, save_every
+from ._options import CLIError, nonneg_float, nonneg_int, output, positive_int, progress_options, save_every
+from ._options import size_message
 from ._options import initial_state as initial_state_of
 from ._output import STDERR, indices, metadata, say, shown, vector, warn, write
 
@@ -32,7 +33,7 @@ def register(sub, common) -> None:
         "--spread", type=nonneg_float, default=0.01, metavar="S",
         help="half-width of the uniform noise on q0 and qdot0 for --batch (default 0.01)",
     )  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="random seed for --batch (default 0)")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed for --batch (default 0)")
     p.add_argument("--project", action="store_true", help="project a given --q0/--qdot0 onto the constraints")
     p.add_argument("--out", type=output("npz"), metavar="FILE.npz", help="write the trajectory and its metadata")
     p.add_argument("--plot", type=output("figure"), metavar="FILE.png", help="write a summary figure (.png, .pdf, ...)")
@@ -60,7 +61,7 @@ class _Timed(AbstractProgressMeter):
         return handle
 
 
-def _initial_states(system, args, dtype):
+def _initial_states(system, args, dtype, every: int):
     """``(q0, q̇0)``: ``(n,)``, or ``(B, n)`` with ``--batch`` (element 0 unperturbed, the others with uniform noise
     of half-width ``--spread``), projected onto the constraints when there are any and the state was changed."""
     import jaxlagrange as jl
@@ -69,6 +70,14 @@ def _initial_states(system, args, dtype):
     constrained = system.constraints is not None
     given = args.q0 is not None or args.qdot0 is not None
     if args.batch is not None:
+        # the run's output is at least as large as the noise: refused before drawing it (a --batch of 10¹² would
+        # otherwise fail inside NumPy, with a traceback)
+        from .._checks import check_output_size
+
+        try:
+            check_output_size(args.batch, args.steps // every + 1, q0.size, 0, dtype, None, every)
+        except ValueError as e:
+            raise CLIError(size_message(str(e))) from None
         rng = np.random.default_rng(args.seed)
         noise = args.spread * rng.uniform(-1.0, 1.0, (2, args.batch, q0.size))
         noise[:, 0] = 0.0
@@ -87,7 +96,7 @@ def main(args) -> int:
     every = save_every(args)
     system = build(source, parse_params(args.param, source))
     dtype = np.float32 if args.float32 else np.float64
-    q0, qdot0 = _initial_states(system, args, dtype)
+    q0, qdot0 = _initial_states(system, args, dtype, every)
     batch = args.batch or 1
 
     show = STDERR.isatty() if args.progress is None else args.progress
@@ -103,6 +112,8 @@ def main(args) -> int:
     except ValueError as e:
         if system.constraints is not None and "constraint surface" in str(e) and not args.project:
             raise CLIError(f"{e} On the command line: add --project.") from None
+        if "max_output_bytes" in str(e):
+            raise CLIError(size_message(str(e))) from None
         raise
     total = time.perf_counter() - tic
 

@@ -10,7 +10,7 @@ import numpy as np
 from .._plot import _coord_names
 from ._load import build, check_param_name, convert, signature, split_param
 from ._load import resolve_system as resolve
-from ._options import CLIError, initial_state, output, save_every
+from ._options import CLIError, initial_state, output, save_every, size_message
 from ._output import metadata, say, warn, write
 from .run import FAILED
 
@@ -32,7 +32,7 @@ def register(sub, common) -> None:
 def _split(args, source):
     """``(fixed, name, values)``: the ``--param`` values kept fixed, and the one parameter given several values."""
     known, var_kw = signature(source.factory)
-    fixed, swept = {}, None
+    fixed, swept, tuples = {}, None, []
     for item in args.param or []:
         name, text = split_param(item)
         check_param_name(name, source, known, var_kw)
@@ -45,8 +45,15 @@ def _split(args, source):
                 raise CLIError(f"cannot sweep {name}: it is an integer parameter and changes the system's shape")
             swept = (name, [float(convert(name, v, 0.0)) for v in values])
         else:
+            if len(values) > 1:
+                tuples.append(name)
             fixed[name] = convert(name, text, default)
     if swept is None:
+        if tuples:
+            raise CLIError(
+                f"cannot sweep {tuples[0]}: it is a tuple parameter, so {tuples[0]}=V1,V2,... is one value of it; "
+                "only scalar parameters can be swept"
+            )
         raise CLIError("sweep needs one parameter with several values: --param NAME=V1,V2,...")
     return fixed, *swept
 
@@ -69,10 +76,15 @@ def main(args) -> int:
         return source.factory(**fixed, **{name: value})
 
     tic = time.perf_counter()
-    traj = jl.sweep(
-        model, np.asarray(values, dtype), q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0, method=args.method,
-        save_every=every,
-    )  # fmt: skip
+    try:
+        traj = jl.sweep(
+            model, np.asarray(values, dtype), q0, qdot0, dt=args.dt, steps=args.steps, t0=args.t0,
+            method=args.method, save_every=every,
+        )  # fmt: skip
+    except ValueError as e:
+        if "max_output_bytes" in str(e):
+            raise CLIError(size_message(str(e))) from None
+        raise
     traj = jax.tree_util.tree_map(np.asarray, traj)
     elapsed = time.perf_counter() - tic
 
