@@ -7,6 +7,7 @@ autodiff, and ``simulate`` integrates them with fixed-step, jitted, batched, dif
 from importlib import metadata as _metadata
 
 from . import _neural as neural  # noqa: F401 (the public namespace jl.neural)
+from . import multibody as multibody  # noqa: F401 (the public namespace jl.multibody)
 from ._analysis import Equilibria as Equilibria
 from ._analysis import Linearization as Linearization
 from ._analysis import equilibria as equilibria
