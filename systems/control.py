@@ -23,9 +23,8 @@ def cart_pole_lagrangian(p, q, qdot, t):
     """
     mc, mp, l, g = p["mc"], p["mp"], p["l"], p["g"]
     xd, phi, phid = qdot[0], q[1], qdot[1]
-    return (
-        0.5 * (mc + mp) * xd**2 + mp * l * xd * phid * jnp.cos(phi) + 0.5 * mp * l**2 * phid**2 + mp * g * l * jnp.cos(phi)
-    )
+    kinetic = 0.5 * (mc + mp) * xd**2 + mp * l * xd * phid * jnp.cos(phi) + 0.5 * mp * l**2 * phid**2
+    return kinetic + mp * g * l * jnp.cos(phi)
 
 
 def cart_pole_force(p, q, qdot, t, u=None):
@@ -38,7 +37,8 @@ def cart_pole_force(p, q, qdot, t, u=None):
 def cart_pole_positions(p, q, t):
     """The cart at ``(x, 0)`` and the bob at ``(x + l sin φ, −l cos φ)``, ``(2, 2)``."""
     x, phi = q[0], q[1]
-    return jnp.stack([jnp.stack([x, jnp.zeros_like(x)]), jnp.stack([x + p["l"] * jnp.sin(phi), -p["l"] * jnp.cos(phi)])])
+    bob = jnp.stack([x + p["l"] * jnp.sin(phi), -p["l"] * jnp.cos(phi)])
+    return jnp.stack([jnp.stack([x, jnp.zeros_like(x)]), bob])
 
 
 def cart_pole(*, mc=1.0, mp=0.1, l=0.5, g=9.81, q0=(0.0, 3.0), qdot0=(0.0, 0.0)) -> jl.System:
