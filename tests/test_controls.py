@@ -8,6 +8,8 @@ to 1).
 """
 
 import functools
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -223,3 +225,33 @@ def test_save_from_gradient_and_errors():
         jl.simulate(double_pendulum, Q0, V0, save_from=np.nan, **kw)
     with pytest.raises(ValueError, match="save_from must be a finite real"):
         jl.simulate(double_pendulum, Q0, V0, save_from="late", **kw)
+
+
+DEVICES_SCRIPT = """
+import jax
+
+jax.config.update("jax_num_cpu_devices", 2)
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+import numpy as np
+
+import jaxlagrange as jl
+from jaxlagrange import systems
+
+cp = systems.cart_pole()
+rng = np.random.default_rng(0)
+q0 = jnp.asarray(np.asarray(cp.q0) + 0.1 * rng.normal(size=(37, 2)))  # 37: padded to 38 over 2 devices
+U = jnp.asarray(rng.normal(size=(37, 8, 1)))  # one control sequence per trajectory, split with the batch
+one = jl.simulate(cp, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, controls=U, devices=False)
+two = jl.simulate(cp, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, controls=U, devices=jax.local_devices())
+assert len(two.q.sharding.device_set) == 2
+assert bool(jnp.all(one.q == two.q)) and bool(jnp.all(one.qdot == two.qdot)), "q differs"
+print("OK")
+"""
+
+
+@pytest.mark.timeout(240)
+def test_per_trajectory_controls_split_over_two_devices_bitwise():
+    # the controls' batch axis is split with the states (shard_map): the same results as on one device
+    out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT], capture_output=True, text=True, timeout=230)
+    assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-2000:]
