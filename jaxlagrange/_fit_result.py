@@ -98,7 +98,8 @@ class FitResult(NamedTuple):
     convergence: the ``Convergence`` record: the criterion's values, tolerances, and why the iteration stopped.
     identifiability: pytree like ``params`` of ``"determined"``, ``"weak"`` (relative stderr above 1, or part of
       a direction whose singular value is at the noise level ``σ̂``) or ``"undetermined"`` (structurally: singular
-      value ``≤ rcond · s_max``), one per entry (an array of strings for an array leaf).
+      value ``≤ rcond · s_max``), one per entry (an array of strings for an array leaf); ``"provisional"`` in
+      place of ``"determined"`` when the fit did not converge (the standard errors are not at an optimum).
     dof: ``ν``, the residual degrees of freedom (for the Student-t quantiles of ``interval``).
     null_space: ``(k, r)``: the structurally undetermined directions, in the flattened order, in absolute units
       (unit columns). ``stderr_of`` treats a function as determined when its gradient is orthogonal to them.

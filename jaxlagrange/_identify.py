@@ -11,7 +11,8 @@ relative sensitivities, in units of the weighted residuals. A direction ``v`` is
 - *weak* (practically) when ``s ≤ σ̂``, in absolute terms: a relative change of 100 % along ``v`` moves the
   residuals by less than one noise standard deviation, i.e. its relative standard error ``σ̂/s`` is above 1.
 
-A parameter is weak when its own relative standard error is above 1.
+A parameter is weak when its own relative standard error is above 1. When the fit did not converge, the point is
+not an optimum and a parameter that passes both tests is only *provisional*, not determined.
 """
 
 from __future__ import annotations
@@ -122,7 +123,10 @@ def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: b
     cov = pseudo.copy()
     cov[undetermined, :] = np.inf
     cov[:, undetermined] = np.inf
-    status = np.where(undetermined, "undetermined", np.where(weak, "weak", "determined"))
+    # away from an optimum the standard errors are provisional, and so is a verdict of "determined"
+    status = np.where(
+        undetermined, "undetermined", np.where(weak, "weak", "determined" if converged else "provisional")
+    )
     null = (d[:, None] * Vt[~good].T) if (~good).any() else np.zeros((k, 0))
     null = null / np.maximum(np.linalg.norm(null, axis=0), np.finfo(float).tiny)
     _warn(messages, undetermined, names, k, rcond, converged)
