@@ -30,7 +30,7 @@ from ._fit_result import Convergence, FitResult, warn_caller
 from ._identify import flat_names
 from ._identify import uncertainty as _uncertainty
 from ._pytree import is_tracer
-from ._shooting import free_states, grid_indices, observations, shooting, window_plan, window_states
+from ._shooting import control_knots, free_states, grid_indices, observations, shooting, window_plan, window_states
 from ._shooting import weights as _weights
 from ._system import System
 
@@ -180,6 +180,7 @@ def fit(
     uncertainty: bool | None = None,
     rcond: float | None = None,
     tolerances: solve.Tolerances | None = None,
+    controls=None,
     **simulate_options,
 ) -> FitResult:
     """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories, by multiple shooting.
@@ -239,6 +240,10 @@ def fit(
         data's dtype (1.5e-8 in float64, 3.5e-4 in float32).
       tolerances: ``_fit_solve.Tolerances(gtol=1e-2, xtol=1e-10, explode=1e8)``, the convergence criterion and
         the divergence guard.
+      controls: the logged input, ``(S − 1, k)`` or ``(..., S − 1, k)`` with the batch axes of ``observed.q``:
+        row ``i`` is held from ``t_i`` to ``t_{i+1}`` (over whole integration steps, since every observation
+        interval is a multiple of ``dt``). The model's forces then take it, ``Q(q, qdot, t, u)``, as in
+        ``jl.simulate(..., controls=U)``.
       simulate_options: passed to ``jl.simulate`` (``constraints``, ``forces``, ``checkpoint``, ``solver``, ...).
 
     Returns:
@@ -259,7 +264,10 @@ def fit(
     free = free_states(free_initial, obs.has_qdot)
     par = parametrization(params0, positive, obs.dtype)
     _check_model(model, par.params(par.x0), n, obs.dtype)
-    sh = shooting(model, obs, plan, w_q, w_v, free, dt=dt, method=method, simulate_options=simulate_options)
+    knots = control_knots(controls, obs, plan)
+    sh = shooting(
+        model, obs, plan, w_q, w_v, free, dt=dt, method=method, controls=knots, simulate_options=simulate_options
+    )
 
     def R(x, s, data):
         return sh.residuals(par.params(x), s, data)

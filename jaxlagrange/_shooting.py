@@ -149,6 +149,33 @@ def weights(weights, n: int, has_qdot: bool, dtype):
     return out
 
 
+def control_knots(controls, obs: Observations, plan: WindowPlan):
+    """The logged input as knots of the windows' simulations: ``controls (..., S − 1, k)`` holds one row per
+    observation interval, held from ``t_i`` to ``t_{i+1}``; window ``j``'s save interval ``a`` (``stride`` steps)
+    lies in observation interval ``i`` when ``offsets[j, i] ≤ a < offsets[j, i + 1]``. Returns ``(B·W, n_saves,
+    k)``, or ``None`` without controls; ``ValueError`` for a shape that does not match the observations."""
+    if controls is None:
+        return None
+    U = np.asarray(controls, dtype=float)
+    B, S, _ = obs.q.shape
+    if U.ndim < 2 or U.shape[-2] != S - 1:
+        raise ValueError(
+            f"controls must have shape (..., S − 1, k) = (..., {S - 1}, k), one row per observation interval held "
+            f"until the next observation, got {U.shape}"
+        )
+    try:
+        U = np.broadcast_to(U, (*obs.batch, *U.shape[-2:])).reshape(B, S - 1, U.shape[-1])
+    except ValueError:
+        raise ValueError(f"the batch axes of controls {U.shape[:-2]} do not match observed.q's {obs.batch}") from None
+    if not np.all(np.isfinite(U)):
+        raise ValueError("controls contains non-finite values (NaN or inf)")
+    saves = np.arange(plan.n_saves)
+    inside = np.where(plan.mask, plan.offsets, np.iinfo(np.int64).max)  # masked entries never start an interval
+    interval = np.stack([np.searchsorted(o, saves, side="right") - 1 for o in inside])  # (W, n_saves)
+    rows = np.minimum(plan.starts[:, None] + np.clip(interval, 0, None), S - 2)
+    return jnp.asarray(U[:, rows].reshape(B * plan.starts.size, plan.n_saves, -1), obs.dtype)
+
+
 class Shooting(NamedTuple):
     """The residual function and what it needs. ``residuals(params, s, data) -> (B·W, m)``: one row of weighted
     misfits per window (zero where masked), for the free window states ``s (B·W, d)`` (``[q0, q̇0]``, ``q̇0`` or
@@ -162,8 +189,11 @@ class Shooting(NamedTuple):
     n_resid: int
 
 
-def shooting(model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, method, simulate_options) -> Shooting:
-    """Build the multiple-shooting residuals ``r_j = √w (simulated − observed)`` of every window ``j``."""
+def shooting(
+    model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, method, controls=None, simulate_options
+) -> Shooting:
+    """Build the multiple-shooting residuals ``r_j = √w (simulated − observed)`` of every window ``j``; ``controls``
+    are the windows' knots (``control_knots``) or ``None``."""
     B, _, n = obs.q.shape
     W = plan.starts.size
     has_v = obs.has_qdot
@@ -180,6 +210,7 @@ def shooting(model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, 
         "mask": jnp.tile(jnp.asarray(mask, obs.dtype), (B, 1)),
         "w_q": jnp.asarray(w_q),
         "w_v": jnp.asarray(w_v),
+        "u": controls,
     }
     s0 = {"state": jnp.concatenate([q_start, v_start], -1), "qdot": v_start, None: None}[free]
     n_obs = B * float(mask.sum())
@@ -191,14 +222,14 @@ def shooting(model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, 
         q0 = s[:, :n] if free == "state" else data["q_start"]
         v0 = {"state": lambda: s[:, n:], "qdot": lambda: s, None: lambda: data["v_start"]}[free]()
 
-        def one(q0, v0, t0):
+        def one(q0, v0, t0, u):
             tr = simulate(
                 L, q0, v0, dt=dt, steps=sim_steps, t0=t0, method=method, save_every=plan.stride, check=False,
-                **simulate_options,
+                controls=u, **simulate_options,
             )  # fmt: skip
             return tr.q, tr.qdot
 
-        qs, vs = jax.vmap(one)(q0, v0, data["t_start"])  # (B·W, n_saves + 1, n)
+        qs, vs = jax.vmap(one)(q0, v0, data["t_start"], data["u"])  # (B·W, n_saves + 1, n)
         m = data["mask"][:, :, None]
         take = jax.vmap(lambda x, i: x[i])
         r = [(jnp.sqrt(data["w_q"]) * (take(qs, data["offsets"]) - data["q"]) * m).reshape(B * W, -1)]

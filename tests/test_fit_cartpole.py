@@ -154,3 +154,34 @@ def test_released_pole_ratios_are_determined():
         assert np.isfinite(se) and 0 < se < 0.1 * truth
         assert abs(float(fn(res.params)) - truth) < 3 * se
     assert np.isinf(res.stderr_of(lambda p: p["M"]))  # along the undetermined scale
+
+
+def held_input(p, q, v, t, u):
+    return jnp.stack([u[0] - p["b"] * v[0], jnp.zeros_like(v[1])])
+
+
+def test_logged_held_input_recovers_the_parameters():
+    # controls=: the chirp logged at the observation times and held between them (zero-order hold, as a data
+    # logger records it), one row per observation interval. The data integrate each interval with its constant
+    # force (DOP853 restarted at every observation), so the fit must hold each row over its interval exactly.
+    M, m, l, b = (TRUE[k] for k in ("M", "m", "l", "b"))
+    t = np.arange(151) * 0.02
+    U = chirp(t[:-1])[:, None]
+    y, ys = np.zeros(4), [np.zeros(4)]
+    for i in range(t.size - 1):
+
+        def f(_, y, F=U[i, 0]):
+            A = np.array([[M + m, m * l * np.cos(y[1])], [m * l * np.cos(y[1]), m * l**2]])
+            r = np.array([F - b * y[2] + m * l * np.sin(y[1]) * y[3] ** 2, -m * G * l * np.sin(y[1])])
+            return [y[2], y[3], *np.linalg.solve(A, r)]
+
+        y = solve_ivp(f, (t[i], t[i + 1]), y, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        ys.append(y)
+    q = np.array(ys)[:, :2] + SIGMA * np.random.default_rng(5).standard_normal((t.size, 2))
+    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), None)
+    res = fit(obs, lambda p: jl.System(Partial(cart_pole, p), forces=Partial(held_input, p)), controls=U)
+    assert res.converged
+    for k in TRUE:
+        assert abs(float(res.params[k]) - TRUE[k]) < 3 * float(res.stderr[k]), (k, res.params[k], res.stderr[k])
+    with pytest.raises(ValueError, match=r"controls must have shape \(\.\.\., S − 1, k\) = \(\.\.\., 150, k\)"):
+        fit(obs, controls=U[:-1])
