@@ -422,3 +422,25 @@ def test_a_scale_common_to_all_of_L_is_flagged():
         res = jl.fit(lambda p: Partial(oscillator, p), {"m": 1.0, "k": 1.5}, obs, dt=0.05, positive=True)
     assert np.isinf(res.stderr["m"]) and np.isinf(res.stderr["k"])
     assert abs(float(res.params["k"]) / float(res.params["m"]) - 2.0) < 1e-3  # the ratio is determined
+
+
+def test_schur_complement_step_equals_the_dense_solve():
+    # the structured Levenberg–Marquardt step (each window's state eliminated onto the parameters) against a dense
+    # solve of (JᵀJ + λD) δ = −Jᵀr with the block-arrowhead J assembled in NumPy
+    from jaxlagrange._fit_solve import Linear, normal_step
+
+    rng = np.random.default_rng(0)
+    W, m, k, d = 6, 9, 3, 4
+    X, Z, r = rng.standard_normal((W, m, k)), rng.standard_normal((W, m, d)), rng.standard_normal((W, m))
+    Dx, Ds, lam = rng.uniform(0.5, 2, k), rng.uniform(0.5, 2, (W, d)), 0.3
+    J = np.zeros((W * m, k + W * d))
+    for j in range(W):
+        J[j * m : (j + 1) * m, :k] = X[j]
+        J[j * m : (j + 1) * m, k + j * d : k + (j + 1) * d] = Z[j]
+    D = np.concatenate([Dx, Ds.ravel()])
+    dense = np.linalg.solve(J.T @ J + lam * np.diag(D), -J.T @ r.ravel())
+    dx, ds, Jd = normal_step(
+        Linear(jnp.asarray(r), jnp.asarray(X), jnp.asarray(Z)), lam, jnp.asarray(Dx), jnp.asarray(Ds)
+    )
+    np.testing.assert_allclose(np.concatenate([dx, np.ravel(ds)]), dense, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.ravel(Jd), J @ dense, rtol=1e-9, atol=1e-12)
