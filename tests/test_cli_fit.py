@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats
 from PIL import Image
 from scipy.special import ellipj, ellipk
 
@@ -176,11 +177,12 @@ def test_bad_fit_arguments_give_one_line_and_status_2(capsys, data, bad_files, a
     assert "Traceback" not in err and "fit: step" not in err
 
 
-def test_fit_table_has_stderr_and_flags_the_mass(capsys, data):
+def test_fit_table_has_stderr_and_flags_the_mass(capsys, data, tmp_path):
     # the plane pendulum's mass cancels from the motion (φ̈ = −(g/l) sin φ): fitting m and l together, the table's
     # ± column gives l a finite standard error and m "undetermined", and the library's warning names params['m']
     rc, out, err = cli(
         capsys, "fit", "plane_pendulum", "--data", data, "--fit", "l,m", "--param", "l=1.0", "--steps", 50,
+        "--out", out_json := tmp_path / "fit.json",
     )  # fmt: skip
     assert rc == 0, err
     assert "± stderr" in out
@@ -188,3 +190,15 @@ def test_fit_table_has_stderr_and_flags_the_mass(capsys, data):
     assert 0 < float(row_l) < 1e-3
     assert re.search(r"^m\s+\S+\s+\S+\s+undetermined", out, re.MULTILINE)
     assert "params['m']" in out + err
+    # the status column says which parameter the data determine; the JSON's 95 % interval is θ ∓ t_{0.975, ν}·stderr
+    # with SciPy's quantile
+    assert re.search(r"^l\s+\S+\s+\S+\s+\S+\s+\[\S+, \S+\]\s+determined", out, re.MULTILINE), out
+    record = json.loads(out_json.read_text())
+    lo, hi = record["interval95"]["l"]
+    q = scipy.stats.t.ppf(0.975, record["dof"])
+    np.testing.assert_allclose(
+        [lo, hi], record["fitted"]["l"] + q * np.array([-1, 1]) * record["stderr"]["l"], rtol=1e-12
+    )
+    assert record["identifiability"] == {"l": "determined", "m": "undetermined"} and record["converged"]
+    assert re.search(r"^m\s+\S+\s+\S+\s+undetermined\s+-\s+undetermined", out, re.MULTILINE)
+    assert re.search(r"^converged \(converged\)", out, re.MULTILINE)

@@ -294,7 +294,7 @@ def main(args) -> int:
             "covariance": np.asarray(res.covariance).tolist(), "unidentified": list(res.unidentified),
             "interval95": {k: [np.asarray(b).tolist() for b in v] for k, v in res.interval(0.95).items()},
             "identifiability": {k: np.asarray(v).tolist() for k, v in res.identifiability.items()},
-            "converged": bool(res.converged), "convergence": res.convergence._asdict(),
+            "converged": bool(res.converged), "convergence": res.convergence._asdict(), "dof": res.dof,
             "version": jl.__version__,
         }  # fmt: skip
         text = json.dumps(record, indent=2, allow_nan=True) + "\n"
