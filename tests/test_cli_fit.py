@@ -201,4 +201,4 @@ def test_fit_table_has_stderr_and_flags_the_mass(capsys, data, tmp_path):
     )
     assert record["identifiability"] == {"l": "determined", "m": "undetermined"} and record["converged"]
     assert re.search(r"^m\s+\S+\s+\S+\s+undetermined\s+-\s+undetermined", out, re.MULTILINE)
-    assert re.search(r"^converged \(converged\)", out, re.MULTILINE)
+    assert re.search(r"^converged: the Gauss–Newton step left", out, re.MULTILINE)

@@ -349,7 +349,11 @@ def _table(names, start, fitted, res, in_file: dict) -> None:
     c = res.convergence
     if c is not None:
         say(
-            f"converged ({c.reason}): the Gauss–Newton step left is {c.offset:.2g} standard errors"
+            (
+                f"converged: the Gauss–Newton step left is {c.offset:.2g} standard errors long"
+                if c.offset <= c.gtol
+                else f"converged: the Gauss–Newton step left changes no unknown by more than {c.step:.2g} relative"
+            )
             if res.converged
             else f"NOT converged ({c.reason}; step left {c.offset:.2g} standard errors > {c.gtol:g}): the standard"
             " errors and intervals are computed away from an optimum"
