@@ -95,3 +95,279 @@ def test_regressor_gives_rnea_and_pinocchios_base_parameter_count(robots, key):
     stack = np.concatenate(Y(rng.uniform(-np.pi, np.pi, (40, n)), rng.normal(size=(40, n)), rng.normal(size=(40, n))))
     s = np.linalg.svd(stack, compute_uv=False)
     assert int(np.sum(s > 1e-9 * s[0])) == int(REF[f"{key}/rank"])
+
+
+# --- URDF parsing: hostile and malformed files ----------------------------------------------------------------
+
+LAUGHS = """<?xml version="1.0"?>
+<!DOCTYPE lolz [
+ <!ENTITY lol "lol">
+ <!ENTITY lol1 "&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;&lol;">
+ <!ENTITY lol2 "&lol1;&lol1;&lol1;&lol1;&lol1;&lol1;&lol1;&lol1;&lol1;&lol1;">
+ <!ENTITY lol3 "&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;&lol2;">
+ <!ENTITY lol4 "&lol3;&lol3;&lol3;&lol3;&lol3;&lol3;&lol3;&lol3;&lol3;&lol3;">
+ <!ENTITY lol5 "&lol4;&lol4;&lol4;&lol4;&lol4;&lol4;&lol4;&lol4;&lol4;&lol4;">
+ <!ENTITY lol6 "&lol5;&lol5;&lol5;&lol5;&lol5;&lol5;&lol5;&lol5;&lol5;&lol5;">
+ <!ENTITY lol7 "&lol6;&lol6;&lol6;&lol6;&lol6;&lol6;&lol6;&lol6;&lol6;&lol6;">
+ <!ENTITY lol8 "&lol7;&lol7;&lol7;&lol7;&lol7;&lol7;&lol7;&lol7;&lol7;&lol7;">
+ <!ENTITY lol9 "&lol8;&lol8;&lol8;&lol8;&lol8;&lol8;&lol8;&lol8;&lol8;&lol8;">
+]>
+<robot name="&lol9;"><link name="a"/></robot>"""
+
+EXTERNAL = """<?xml version="1.0"?>
+<!DOCTYPE robot [<!ENTITY secret SYSTEM "file:///etc/passwd">]>
+<robot name="r"><link name="&secret;"/></robot>"""
+
+
+def _urdf(joint_xml, links=("base", "arm")):
+    body = "".join(f'<link name="{n}"><inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" '
+                   f'izz="1"/></inertial></link>' for n in links)  # fmt: skip
+    return f'<robot name="r">{body}{joint_xml}</robot>'
+
+
+def test_billion_laughs_and_external_entities_are_refused_before_parsing(tmp_path):
+    # Entity declarations never reach the parser: refused at once (no 10⁹-fold expansion, no file read).
+    import time
+
+    path = tmp_path / "laughs.urdf"
+    path.write_text(LAUGHS)
+    for source in (LAUGHS, path, str(path), EXTERNAL, EXTERNAL.encode()):
+        t0 = time.perf_counter()
+        with pytest.raises(ValueError, match="DOCTYPE or ENTITY"):
+            mb.from_urdf(source)
+        assert time.perf_counter() - t0 < 1.0
+
+
+@pytest.mark.parametrize(
+    "xml, match",
+    [
+        ("<robot><link name='a'>", "malformed XML"),
+        ("<model/>", "expected <robot>"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><mimic joint="k"/></joint>'),
+         "<joint name='j'> <mimic>"),
+        (_urdf('<joint name="j" type="planar"><parent link="base"/><child link="arm"/></joint>'), "'planar'"),
+        (_urdf('<joint name="j" type="screw"><parent link="base"/><child link="arm"/></joint>'), "unknown type"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="hand"/></joint>'), "'hand'"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/></joint>'), "missing <child"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0"/></joint>'),
+         "<axis>"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 nan 0"/>'
+               "</joint>"), "finite"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><axis xyz="0 0 0"/>'
+               "</joint>"), "nonzero"),
+        (_urdf(""), "one root"),
+        (_urdf('<joint name="j" type="fixed"><parent link="base"/><child link="arm"/></joint>'), "no moving joint"),
+        (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><dynamics damping="-1"/>'
+               "</joint>"), "damping"),
+        ("/no/such/file.urdf", "no such file"),
+    ],
+)  # fmt: skip
+def test_malformed_or_unsupported_urdf_is_refused_naming_the_element(xml, match):
+    with pytest.raises(ValueError, match=match):
+        mb.from_urdf(xml)
+
+
+def test_urdf_reads_origins_axes_inertial_frames_and_damping():
+    # A prismatic joint along a tilted axis under a revolute one, with a rotated <inertial> frame: the mass
+    # matrix at q = 0 is the closed form [[I_zz + m x_c², ·], [·, m]] of a point offset plus a slider.
+    xml = _urdf(
+        '<joint name="hinge" type="continuous"><parent link="base"/><child link="arm"/><axis xyz="0 0 2"/>'
+        '<dynamics damping="0.3" friction="1"/></joint>'
+        '<joint name="slide" type="prismatic"><parent link="arm"/><child link="tip"/><origin xyz="1 0 0"/>'
+        '<axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="5" velocity="2"/></joint>',
+        links=("base", "arm"),
+    ).replace("</robot>", '<link name="tip"><inertial><origin xyz="0 0 0" rpy="0 0 1.5707963267948966"/>'
+              '<mass value="2"/><inertia ixx="0.1" ixy="0" ixz="0" iyy="0.2" iyz="0" izz="0.3"/></inertial>'
+              "</link></robot>")  # fmt: skip
+    robot = mb.from_urdf(xml)
+    assert robot.coords == ("hinge", "slide")
+    np.testing.assert_allclose(robot.damping, [0.3, 0.0])
+    # the tip's rotated inertia: ixx and iyy swap under a quarter turn about z
+    np.testing.assert_allclose(robot.inertials["tip"][4:], [0.2, 0, 0.1, 0, 0, 0.3], atol=1e-15)
+    M = np.asarray(jl.mass_matrix(robot)(jnp.zeros(2), jnp.zeros(2), 0.0))
+    # the arm's izz = 1; the tip (m = 2) at distance 1 on the hinge axis' lever, sliding along y (the hinge's
+    # tangent direction at q = 0): coupling m·1
+    np.testing.assert_allclose(M, [[1.0 + 0.3 + 2 * 1.0, 2.0], [2.0, 2.0]], atol=1e-14)
+
+
+# --- inertial parameters as data ------------------------------------------------------------------------------
+
+
+def test_new_inertials_do_not_recompile_and_change_the_dynamics(robots):
+    robot = robots["double_pendulum"]
+    traces = []
+
+    @jax.jit
+    def acc(r, q, v):
+        traces.append(1)
+        return jl.accelerations(r)(q, v, 0.0)
+
+    q, v = jnp.array([0.3, -0.2]), jnp.array([0.1, 0.4])
+    a1 = acc(robot, q, v)
+    theta = mb.inertial_vector(robot)
+    heavier = robot.with_inertials(theta.at[10:].multiply(3.0))  # the second link 3× heavier: θ scales
+    a2 = acc(heavier, q, v)
+    a3 = acc(robot.with_inertials({"link2": 3.0 * robot.inertials["link2"]}), q, v)
+    assert len(traces) == 1
+    assert not np.allclose(a1, a2)
+    np.testing.assert_allclose(a2, a3, rtol=1e-14)
+    np.testing.assert_allclose(mb.inertial_vector(heavier), theta.at[10:].multiply(3.0))
+    with pytest.raises(ValueError, match="no moving link"):
+        robot.with_inertials({"base_link": theta[:10]})  # welded to the world: no parameters
+    with pytest.raises(ValueError, match="shape"):
+        robot.with_inertials(theta[:5])
+
+
+def test_log_cholesky_round_trip_and_physical_consistency():
+    # φ → θ is always physical (pseudo-inertia J ≻ 0: m > 0, triangle inequalities of the principal moments);
+    # θ → φ → θ and φ → θ → φ are the identity (Rucker & Wensing 2022).
+    rng = np.random.default_rng(5)
+    for phi in rng.normal(size=(20, 10)):
+        theta = mb.log_cholesky_to_inertial(phi)
+        m, c = float(theta[0]), np.asarray(theta[1:4]) / float(theta[0])
+        I = np.asarray(mb._model._inertia_matrix(theta))
+        Ic = I - m * (c @ c * np.eye(3) - np.outer(c, c))
+        e = np.linalg.eigvalsh(Ic)
+        assert m > 0 and e[0] > 0 and e[0] + e[1] >= e[2] * (1 - 1e-12)
+        np.testing.assert_allclose(mb.inertial_to_log_cholesky(theta), phi, rtol=1e-9, atol=1e-9)
+    theta = mb.inertial_parameters(2.5, (0.1, -0.2, 0.3), np.diag([0.3, 0.4, 0.5]))
+    np.testing.assert_allclose(mb.log_cholesky_to_inertial(mb.inertial_to_log_cholesky(theta)), theta, rtol=1e-12)
+    with pytest.raises(ValueError, match="not a physical body"):
+        mb.inertial_to_log_cholesky(mb.inertial_parameters(1.0, (0, 0, 0), np.diag([1.0, 1.0, 3.0])))
+
+
+# --- closed loops and free bodies -----------------------------------------------------------------------------
+
+A, B, C, D = 0.4, 1.0, 0.8, 1.1  # crank, coupler, rocker, ground (Grashof crank-rocker)
+MASS = (1.0, 0.6, 0.8)
+
+
+def _rod(name, m, l):
+    return mb.Link(name, m, (l / 2, 0.0, 0.0), np.diag([1e-3, m * l * l / 12, m * l * l / 12]))
+
+
+def four_bar():
+    # Plane x–z, joints about −y (a positive angle turns x towards +z), gravity −z; cut at the coupler–rocker pin.
+    ax = (0.0, -1.0, 0.0)
+    links = [mb.Link("ground"), _rod("crank", MASS[0], A), _rod("coupler", MASS[1], B), _rod("rocker", MASS[2], C)]
+    joints = [
+        mb.Joint("j1_crank", "revolute", "ground", "crank", axis=ax),
+        mb.Joint("j2_coupler", "revolute", "crank", "coupler", xyz=(A, 0, 0), axis=ax),
+        mb.Joint("j3_rocker", "revolute", "ground", "rocker", xyz=(D, 0, 0), axis=ax),
+    ]
+    robot = mb.assemble(links, joints)
+    return mb.close_loop(robot, "coupler", "rocker", point_a=(B, 0, 0), point_b=(C, 0, 0),
+                         directions=[(1, 0, 0), (0, 0, 1)])  # fmt: skip
+
+
+def closed_form_angles(t2):
+    """Absolute coupler and rocker angles of the crank angle θ₂: C on the circles |C − B| = b and |C − D| = c
+    (the upper branch), B = a(cos θ₂, sin θ₂)."""
+    bx, bz = A * jnp.cos(t2), A * jnp.sin(t2)
+    ex, ez = D - bx, -bz
+    e = jnp.sqrt(ex**2 + ez**2)
+    alpha = jnp.arccos((B**2 + e**2 - C**2) / (2 * B * e))
+    t3 = jnp.arctan2(ez, ex) + alpha
+    cx, cz = bx + B * jnp.cos(t3), bz + B * jnp.sin(t3)
+    return t3, jnp.arctan2(cz, cx - D)
+
+
+def closed_form_lagrangian(s, sdot, t):
+    """The one-degree-of-freedom L(θ₂, θ̇₂) of uniform rods: T = Σ ½ m v_c² + ½ (m l²/12) ω², V = Σ m g z_c."""
+    def centres(t2):
+        t3, t4 = closed_form_angles(t2)
+        b = jnp.array([A * jnp.cos(t2), A * jnp.sin(t2)])
+        return jnp.stack([0.5 * b, b + 0.5 * B * jnp.array([jnp.cos(t3), jnp.sin(t3)]),
+                          jnp.array([D, 0.0]) + 0.5 * C * jnp.array([jnp.cos(t4), jnp.sin(t4)])]), jnp.stack([t2, t3, t4])
+
+    (P, ang), (Pd, angd) = jax.jvp(centres, (s[0],), (sdot[0],))
+    m, l = jnp.array(MASS), jnp.array([A, B, C])
+    T = 0.5 * jnp.sum(m * jnp.sum(Pd**2, axis=1)) + 0.5 * jnp.sum(m * l**2 / 12 * angd**2)
+    return T - 9.81 * jnp.sum(m * P[:, 1])
+
+
+def test_four_bar_linkage_matches_its_closed_form():
+    # Loop closure by multipliers: at states on the loop, the constrained accelerations of the 3-joint tree give the
+    # 1-DOF closed-form EOM's θ̈₂, and the coupler's and rocker's θ̈ = θ''(θ₂) θ̇₂² + θ'(θ₂) θ̈₂ of the closed form.
+    robot = four_bar()
+    assert robot.m == 2
+    acc = jax.jit(jax.vmap(jl.accelerations(robot), (0, 0, None)))
+    acc_ref = jax.jit(jax.vmap(jl.accelerations(closed_form_lagrangian), (0, 0, None)))
+    t2 = jnp.linspace(-2.5, 2.8, 5)
+    w2 = jnp.linspace(1.5, -0.7, 5)
+    (t3, t4), (w3, w4) = jax.vmap(lambda s, w: jax.jvp(closed_form_angles, (s,), (w,)))(t2, w2)
+    q, v = jnp.stack([t2, t3 - t2, t4], 1), jnp.stack([w2, w3 - w2, w4], 1)
+    assert np.max(np.abs(jax.vmap(robot.constraints, (0, None))(q, 0.0))) < 1e-14
+    a = acc(q, v, 0.0)
+    a2 = acc_ref(t2[:, None], w2[:, None], 0.0)[:, 0]
+    np.testing.assert_allclose(a[:, 0], a2, rtol=1e-10)
+
+    def second_derivative(s, w, sdd):
+        # d²/dt² of the closed-form angles along θ₂(t): the jvp of the velocity map along (θ̇₂, θ̈₂)
+        def rates(s, w):
+            return jax.jvp(closed_form_angles, (s,), (w,))[1]
+
+        return jax.jvp(rates, (s, w), (w, sdd))[1]
+
+    a3, a4 = jax.jit(jax.vmap(second_derivative))(t2, w2, a2)
+    np.testing.assert_allclose(a[:, 1], a3 - a2, rtol=0, atol=1e-10 * np.abs(a).max())
+    np.testing.assert_allclose(a[:, 2], a4, rtol=0, atol=1e-10 * np.abs(a).max())
+
+
+def free_body():
+    c, Ic, m = np.array([0.1, -0.2, 0.05]), np.diag([0.2, 0.5, 0.9]), 1.7
+    robot = mb.assemble([mb.Link("world"), mb.Link("body", m, c, Ic)],
+                        [mb.Joint("float", "free", "world", "body")], gravity=(0, 0, 0))  # fmt: skip
+
+    def momenta(q, qdot):
+        """Linear momentum m v_c and angular momentum about the origin m p_c × v_c + R I_c Rᵀ ω, from world-frame
+        kinematics (``Model.frames`` and its jvp, not the Lagrangian's recursion)."""
+
+        def fk(q):
+            R, p = robot.model.frames(q)[1]
+            return R, p + R @ c
+
+        (R, pc), (Rd, vc) = jax.jvp(fk, (q,), (qdot,))
+        W = Rd @ R.T
+        w = jnp.array([W[2, 1], W[0, 2], W[1, 0]])
+        return m * vc, m * jnp.cross(pc, vc) + R @ Ic @ R.T @ w
+
+    return robot, momenta
+
+
+def test_free_body_conserves_momentum_and_angular_momentum():
+    # A free asymmetric body (COM off the link origin) without gravity: d/dt of the linear momentum and of the
+    # angular momentum along (q̇, q̈) vanish at random states on |quat| = 1.
+    robot, momenta = free_body()
+    assert robot.coords[3:] == ("float.qx", "float.qy", "float.qz", "float.qw") and robot.m == 1
+    rng = np.random.default_rng(7)
+    quats = rng.normal(size=(6, 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    qs = np.concatenate([rng.normal(size=(6, 3)), quats], 1)
+    ws = rng.normal(size=(6, 3)) * 3
+    vs = np.stack([np.concatenate([rng.normal(size=3), 0.5 * _quat_mul(qq, np.append(w, 0.0))]) for qq, w in
+                   zip(quats, ws)])  # fmt: skip
+    a = jax.jit(jax.vmap(jl.accelerations(robot), (0, 0, None)))(qs, vs, 0.0)
+    P, H = jax.vmap(momenta)(qs[:1], vs[:1])
+    dP, dH = jax.jit(jax.vmap(lambda q, v, a: jax.jvp(momenta, (q, v), (v, a))[1]))(qs, vs, a)
+    assert np.abs(dP).max() < 1e-12 and np.abs(dH).max() < 1e-11
+    assert np.abs(H).max() > 0.1
+
+
+@pytest.mark.slow
+def test_free_body_tumble_keeps_momenta_over_a_simulation():
+    # Tumbling near the intermediate axis, RK4 with the quaternion projected on |quat| = 1: momentum and angular
+    # momentum stay constant over 2000 steps.
+    robot, momenta = free_body()
+    quat = np.array([0.1, 0.2, -0.3, 0.9])
+    quat /= np.linalg.norm(quat)
+    w_body = np.array([0.05, 4.0, 0.1])
+    v0 = np.concatenate([[0.3, -0.1, 0.2], 0.5 * _quat_mul(quat, np.append(w_body, 0.0))])
+    q0 = np.concatenate([[0.0, 0.0, 0.0], quat])
+    traj = jl.simulate(robot, q0, v0, dt=1e-3, steps=2000, save_every=200, fast_math=False)
+    assert bool(np.all(traj.ok))
+    P, H = jax.jit(jax.vmap(momenta))(traj.q, traj.qdot)
+    np.testing.assert_allclose(P, np.broadcast_to(P[0], P.shape), atol=1e-10)
+    np.testing.assert_allclose(H, np.broadcast_to(H[0], H.shape), atol=1e-8 * np.abs(H[0]).max())
+    np.testing.assert_allclose(np.linalg.norm(traj.q[:, 3:], axis=1), 1.0, atol=1e-12)
+    assert np.ptp(traj.q[:, 3:]) > 0.5  # it turned
