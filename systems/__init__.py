@@ -6,7 +6,8 @@
   all in generalized coordinates (angles);
 - ``cartesian``: the constrained Cartesian twins of the pendulums, with Lagrange multipliers;
 - ``em``: a charged particle in an electromagnetic field, with gauge transformations;
-- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed.
+- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed;
+- ``robots``: a 2R arm, a planar quadrotor and a cart-pole built from rigid bodies and joints (``jl.multibody``).
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
 conditions. Physical parameters are data (a new value does not recompile a simulation).
@@ -22,6 +23,7 @@ from . import em as em
 from . import free as free
 from . import nonholonomic as nonholonomic
 from . import pendulums as pendulums
+from . import robots as robots
 from .cartesian import double_pendulum_cartesian as double_pendulum_cartesian
 from .cartesian import driven_pendulum_cartesian as driven_pendulum_cartesian
 from .cartesian import plane_pendulum_cartesian as plane_pendulum_cartesian
@@ -43,6 +45,9 @@ from .pendulums import driven_pendulum as driven_pendulum
 from .pendulums import plane_pendulum as plane_pendulum
 from .pendulums import sliding_pendulum as sliding_pendulum
 from .pendulums import spherical_pendulum as spherical_pendulum
+from .robots import cart_pole_multibody as cart_pole_multibody
+from .robots import planar_arm as planar_arm
+from .robots import planar_quadrotor as planar_quadrotor
 
 _CATALOG: dict[str, Callable] = {
     "free_particle": free_particle,
@@ -65,6 +70,9 @@ _CATALOG: dict[str, Callable] = {
     "driven_pendulum_cartesian": driven_pendulum_cartesian,
     "knife_edge": knife_edge,
     "rolling_disk": rolling_disk,
+    "planar_arm": planar_arm,
+    "planar_quadrotor": planar_quadrotor,
+    "cart_pole_multibody": cart_pole_multibody,
 }
 
 

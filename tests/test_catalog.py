@@ -211,6 +211,37 @@ def sym_driven_cartesian(p):
 
 
 # Non-default parameters, so that a swapped or ignored parameter would show.
+def sym_planar_arm(p):
+    # Uniform rods in the x–z plane, angles from the horizontal: T = Σ ½ m |v_c|² + ½ (m l²/12) ω², V = Σ m g z_c,
+    # Q = −b q̇.
+    (a, b), (wa, wb), t = _coords(2)
+    m1, m2, l1, l2, g = p["m1"], p["m2"], p["l1"], p["l2"], p["g"]
+    c1 = [l1 / 2 * sp.cos(a), l1 / 2 * sp.sin(a)]
+    c2 = [l1 * sp.cos(a) + l2 / 2 * sp.cos(a + b), l1 * sp.sin(a) + l2 / 2 * sp.sin(a + b)]
+    v1, v2 = _point_velocity(c1, (a, b), (wa, wb), t), _point_velocity(c2, (a, b), (wa, wb), t)
+    T = HALF * m1 * _speed2(v1) + HALF * m1 * l1**2 / 12 * wa**2
+    T += HALF * m2 * _speed2(v2) + HALF * m2 * l2**2 / 12 * (wa + wb) ** 2
+    return (a, b), (wa, wb), t, T - g * (m1 * c1[1] + m2 * c2[1]), None, [-p["b"] * wa, -p["b"] * wb]
+
+
+def sym_planar_quadrotor(p):
+    # L = ½ m (ẋ² + ż²) + ½ J θ̇² − m g z; thrusts f₁, f₂ along the body z axis at ±d.
+    (x, z, th), (vx, vz, w), t = _coords(3)
+    m, J, d, g, f1, f2 = p["m"], p["J"], p["d"], p["g"], p["f1"], p["f2"]
+    L = HALF * m * (vx**2 + vz**2) + HALF * J * w**2 - m * g * z
+    return (x, z, th), (vx, vz, w), t, L, None, [-(f1 + f2) * sp.sin(th), (f1 + f2) * sp.cos(th), d * (f1 - f2)]
+
+
+def sym_cart_pole(p):
+    # Cart M at x, uniform pole m, l at angle θ from the upright: centre (x + (l/2) sin θ, (l/2) cos θ).
+    (x, th), (vx, w), t = _coords(2)
+    M, m, l, g = p["M"], p["m"], p["l"], p["g"]
+    c = [x + l / 2 * sp.sin(th), l / 2 * sp.cos(th)]
+    v = _point_velocity(c, (x, th), (vx, w), t)
+    L = HALF * M * vx**2 + HALF * m * _speed2(v) + HALF * m * l**2 / 12 * w**2 - m * g * c[1]
+    return (x, th), (vx, w), t, L, None, [p["F"], 0]
+
+
 CASES = {
     "free_particle": (sym_free, {"m": 1.3}, {"potential": _jax_V}),
     "free_particle_cylindrical": (sym_cylindrical, {"m": 0.8}, {"potential": _jax_V}),
@@ -233,6 +264,9 @@ CASES = {
     "spherical_pendulum_cartesian": (sym_spherical_cartesian, {"m": 1.2, "l": 0.9, "g": 9.7}, {}),
     "double_pendulum_cartesian": (sym_double_cartesian, {"m1": 1.3, "m2": 0.6, "l1": 1.1, "l2": 0.7, "g": 9.7}, {}),
     "sliding_pendulum_cartesian": (sym_sliding_cartesian, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
+    "planar_arm": (sym_planar_arm, {"m1": 1.2, "m2": 0.7, "l1": 0.9, "l2": 0.6, "g": 9.7, "b": 0.2}, {}),
+    "planar_quadrotor": (sym_planar_quadrotor, {"m": 0.6, "J": 0.02, "d": 0.25, "g": 9.8, "f1": 3.1, "f2": 2.6}, {}),
+    "cart_pole_multibody": (sym_cart_pole, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
     "driven_pendulum_cartesian": (
         sym_driven_cartesian,
         {"m1": 1.4, "m2": 0.7, "l": 0.9, "g": 9.6, "A": 0.3, "omega": 4.0},

@@ -365,6 +365,8 @@ class Robot(System):
 
 
 def _check_link(link: Link):
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((link.mass, link.com, link.inertia))):
+        return  # traced inertial data (a jl.fit model): value checks run on concrete values only
     m = float(link.mass)
     I = np.asarray(link.inertia, dtype=float)
     c = np.asarray(link.com, dtype=float)
@@ -467,13 +469,14 @@ def assemble(
         raise ValueError("the robot has no moving joint")
     dtype = jnp.result_type(float)
     inertials = {order[i]: inertial_parameters(l.mass, l.com, l.inertia) for i in bodies for l in [by_name[order[i]]]}
-    damping = np.zeros(n)
+    damping = [0.0] * n
     for i, link_name in enumerate(order):
         j = parent_of.get(link_name)
         if j is not None and j.kind in ("revolute", "continuous", "prismatic"):
-            if not (np.isfinite(j.damping) and j.damping >= 0):
-                raise ValueError(f"joint {j.name!r}: damping must be finite and non-negative, got {j.damping}")
-            damping[starts[i]] = j.damping
+            d = j.damping
+            if not isinstance(d, jax.core.Tracer) and not (np.isfinite(d) and d >= 0):
+                raise ValueError(f"joint {j.name!r}: damping must be finite and non-negative, got {d}")
+            damping[starts[i]] = d
     if q0 is None:
         q0 = np.zeros(n)
         for k in tree.quaternions():
@@ -485,9 +488,9 @@ def assemble(
     constraints = TreeConstraints(tree) if tree.quaternions() else None
     links_drawn = tuple((parents[i], i) for i in range(1, len(order)))
     return Robot(
-        Model(tree, inertials, jnp.asarray(gravity, dtype=dtype)),
+        Model(tree, inertials, jnp.stack([jnp.asarray(x, dtype=dtype) for x in gravity])),
         constraints=constraints,
-        forces=JointForces(jnp.asarray(damping, dtype=dtype)),
+        forces=JointForces(jnp.stack([jnp.asarray(d, dtype=dtype) for d in damping])),
         q0=q0,
         qdot0=qdot0,
         positions=LinkOrigins(tree),
