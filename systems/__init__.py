@@ -8,6 +8,7 @@
 - ``em``: a charged particle in an electromagnetic field, with gauge transformations;
 - ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed;
 - ``control``: systems whose forces take an input ``u`` (the cart-pole), for ``controls=`` and ``jl.state_space``.
+- ``robots``: a 2R arm, a planar quadrotor and a cart-pole built from rigid bodies and joints (``jl.multibody``).
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
 conditions. Physical parameters are data (a new value does not recompile a simulation).
@@ -24,6 +25,7 @@ from . import em as em
 from . import free as free
 from . import nonholonomic as nonholonomic
 from . import pendulums as pendulums
+from . import robots as robots
 from .cartesian import double_pendulum_cartesian as double_pendulum_cartesian
 from .cartesian import driven_pendulum_cartesian as driven_pendulum_cartesian
 from .cartesian import plane_pendulum_cartesian as plane_pendulum_cartesian
@@ -46,6 +48,9 @@ from .pendulums import driven_pendulum as driven_pendulum
 from .pendulums import plane_pendulum as plane_pendulum
 from .pendulums import sliding_pendulum as sliding_pendulum
 from .pendulums import spherical_pendulum as spherical_pendulum
+from .robots import cart_pole_multibody as cart_pole_multibody
+from .robots import planar_arm as planar_arm
+from .robots import planar_quadrotor as planar_quadrotor
 
 _CATALOG: dict[str, Callable] = {
     "free_particle": free_particle,
@@ -69,6 +74,9 @@ _CATALOG: dict[str, Callable] = {
     "knife_edge": knife_edge,
     "rolling_disk": rolling_disk,
     "cart_pole": cart_pole,
+    "planar_arm": planar_arm,
+    "planar_quadrotor": planar_quadrotor,
+    "cart_pole_multibody": cart_pole_multibody,
 }
 
 
