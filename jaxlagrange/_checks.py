@@ -50,9 +50,34 @@ def check_dt(dt, dtype=None) -> None:
 def check_time(t0, name: str = "t0") -> None:
     if is_tracer(t0):
         return
-    t_val = np.asarray(t0)
-    if t_val.shape != () or not np.isfinite(t_val):
-        raise ValueError(f"{name} must be a finite scalar, got {t0!r}")
+    t_val = np.asarray(t0) if isinstance(t0, (int, float, complex, np.number, np.ndarray, jax.Array)) else None
+    real = t_val is not None and (np.issubdtype(t_val.dtype, np.floating) or np.issubdtype(t_val.dtype, np.integer))
+    if not real or t_val.shape != () or isinstance(t0, bool) or not np.isfinite(t_val):
+        raise ValueError(f"{name} must be a finite real scalar, got {t0!r}")
+
+
+# Step counters and failure indices are int32 in the loop (``t = t0 + k dt``); past this they would wrap.
+MAX_STEPS = 2**31 - 2
+
+
+def check_time_grid(t0, dt, steps: int, dtype) -> None:
+    """The times ``t0 + k dt`` must advance by about ``dt`` in ``dtype``: where ``|t|`` is so large that its
+    spacing exceeds ``dt / 2`` (``t0 = 1e20``, ``dt = 0.1``: ``t0 + dt`` rounds to ``t0``), the steps would see
+    times off by more than half a step (a long float32 run's times, off by a few percent of ``dt``, pass). And ``steps`` must fit the loop's int32 step counter."""
+    if steps > MAX_STEPS:
+        raise ValueError(f"steps = {steps} is more than the {MAX_STEPS} steps one simulate call counts (int32)")
+    if is_tracer(t0, dt):
+        return
+    t0, dt = np.asarray(t0, dtype), np.asarray(dt, dtype)
+    with np.errstate(over="ignore"):
+        end = t0 + np.asarray(steps, dtype) * dt
+        spacing = np.spacing(np.maximum(np.abs(t0), np.abs(end)))
+    if not np.isfinite(end) or spacing > 0.5 * dt:
+        raise ValueError(
+            f"t0 = {float(t0):g} is too large for dt = {float(dt):g} in {np.dtype(dtype).name}: the time "
+            f"{float(t0):g} + k·dt is rounded to multiples of {float(spacing):.3g}, so the times would not advance "
+            "by dt; shift the time origin (t0 near 0) or use a larger dt"
+        )
 
 
 def check_newton_options(name: str, tol, max_steps) -> tuple[float | None, int]:
@@ -126,7 +151,10 @@ def _size(n_bytes: float) -> str:
 
 def check_output_size(batch: int, saves: int, n: int, m: int, dtype, limit, save_every: int) -> None:
     """Refuse, before anything is traced, a run whose saved output (``q``, ``q̇``, multipliers) cannot fit."""
-    limit = memory_limit() if limit is None else limit
+    if limit is None:
+        limit = memory_limit()
+    elif not isinstance(limit, (int, float, np.integer, np.floating)) or isinstance(limit, bool) or not limit > 0:
+        raise ValueError(f"max_output_bytes must be a positive number of bytes (or None), got {limit!r}")
     itemsize = np.dtype(dtype).itemsize
     need = batch * saves * (2 * n + m) * itemsize
     if need > limit:

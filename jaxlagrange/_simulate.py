@@ -26,6 +26,7 @@ from ._checks import (
     check_steps,
     check_structure,
     check_time,
+    check_time_grid,
 )
 from ._constraints import on_surface
 from ._fastmath import has_fast_path
@@ -365,6 +366,7 @@ def simulate(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
+    check_time_grid(t0, dt, steps, dtype)
     save_every = check_save_every(save_every, steps)
     plan = _auto_chunk(steps, save_every, checkpoint)
     batch, n = q0.shape[:-1], q0.shape[-1]

@@ -38,13 +38,23 @@ def raise_if_failed(traj: Trajectory) -> Trajectory:
         return traj
     at = np.asarray(traj.failed_at)
     t = np.asarray(traj.t)
+    if at.shape != ok.shape or not np.all((at[~ok] >= 0) & (at[~ok] < t.shape[0])):
+        raise ValueError(
+            f"raise_if_failed: failed_at must have the batch shape {ok.shape} of ok, with an index into the "
+            f"{t.shape[0]} saved times where ok is False; got {at.tolist()}"
+        )
     bad = np.argwhere(~ok) if ok.ndim else np.zeros((1, 0), int)
+    q, v = np.asarray(traj.q), np.asarray(traj.qdot)
     shown = []
     for idx in bad[:5]:
         i = tuple(int(k) for k in idx)
         s = int(at[i]) if at.ndim else int(at)
         where = f"element {i[0] if len(i) == 1 else i}" if ok.ndim else "the trajectory"
-        shown.append(f"{where} by t = {t[s]:.6g} (saved index {s})")
+        # the state saved there says which kind of failure it was: a finite one was stopped by a check (an
+        # unconverged implicit step, a mass matrix no longer solvable, constraint drift, a runaway step)
+        finite = bool(np.all(np.isfinite(q[i][s])) and np.all(np.isfinite(v[i][s])))
+        why = "the state was still finite: a failed check" if finite else "the state went non-finite"
+        shown.append(f"{where} by t = {t[s]:.6g} (saved index {s}; {why})")
     more = f", and {len(bad) - 5} more" if len(bad) > 5 else ""
     first = float(t[int(np.min(at[~ok]))])
     raise SimulationError(

@@ -255,3 +255,65 @@ def test_cli_stdout_on_a_full_device_still_writes_the_file(tmp_path):
     assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
     assert "cannot write to stdout" in run.stderr
     assert jl.load_trajectory(out)[0].q.shape == (11, 1)
+
+
+# --- simulate and its checks --------------------------------------------------------------------------------------
+
+
+def run_oscillator(**kw):
+    kw = {"dt": 0.1, "steps": 2, **kw}
+    return jl.simulate(oscillator, jnp.ones(2), jnp.zeros(2), **kw)
+
+
+@pytest.mark.parametrize("t0", ["abc", None, 1j], ids=["str", "None", "complex"])
+def test_t0_of_the_wrong_type_names_t0(t0):
+    # a NumPy TypeError that did not name t0
+    with pytest.raises(ValueError, match="t0 must be a finite real scalar"):
+        run_oscillator(t0=t0)
+
+
+def test_t0_too_large_for_dt_is_refused():
+    # 1e20 + 0.1 == 1e20 in float64: the time never advanced, and a time-dependent L would see one instant
+    with pytest.raises(ValueError, match="t0 = 1e\\+20 is too large for dt = 0.1"):
+        run_oscillator(t0=1e20)
+    assert bool(run_oscillator(t0=1e6).ok)  # spacing 1e-10 ≪ dt: fine
+
+
+@pytest.mark.parametrize("limit", [-1, "x"])
+def test_max_output_bytes_is_checked(limit):
+    with pytest.raises(ValueError, match="max_output_bytes must be a positive number"):
+        run_oscillator(max_output_bytes=limit)
+
+
+def test_steps_beyond_the_int32_counter_are_refused():
+    # the loop counts steps in int32: t = t0 + k dt wrapped after 2³¹ steps
+    with pytest.raises(ValueError, match="steps = 2147483648 is more than"):
+        run_oscillator(steps=2**31, save_every=2**31)  # (refused before any step runs)
+
+
+def test_raise_if_failed_on_a_hand_made_trajectory():
+    # failed_at out of range gave an IndexError
+    tr = run_oscillator()
+    for at in (7, -1):
+        with pytest.raises(ValueError, match="raise_if_failed: failed_at must have the batch shape"):
+            jl.raise_if_failed(tr._replace(ok=jnp.array(False), failed_at=jnp.array(at)))
+
+
+def test_variational_failure_says_the_state_was_finite():
+    # a stiff quartic well at dt = 0.1: the first implicit step does not converge while the state is still finite;
+    # the report said only "failed"
+    L = lambda q, v, t: 0.5 * v @ v - 0.25e4 * jnp.sum(q**4)
+    tr = jl.simulate(L, jnp.array([1.0]), jnp.array([0.0]), dt=0.1, steps=3, method="variational")
+    assert not bool(tr.ok) and int(tr.failed_at) == 1 and np.all(np.isfinite(np.asarray(tr.q[1])))
+    with pytest.raises(jl.SimulationError, match="saved index 1; the state was still finite"):
+        jl.raise_if_failed(tr)
+
+
+def test_variational_flag_does_not_depend_on_an_unrelated_coordinate():
+    # a free coordinate x beside a stiff quartic y (L = ½|q̇|² − 25 y⁴, dt = 0.1): y's Newton iteration diverges
+    # whatever x is; the convergence test was relative to max|q|, so x = 10⁶ hid it
+    L = lambda q, v, t: 0.5 * v @ v - 25.0 * q[1] ** 4
+    q0 = jnp.array([[0.0, 1.0], [1e6, 1.0]])
+    tr = jl.simulate(L, q0, jnp.zeros_like(q0), dt=0.1, steps=3, method="variational")
+    np.testing.assert_array_equal(np.asarray(tr.ok), [False, False])
+    np.testing.assert_array_equal(np.asarray(tr.failed_at), [1, 1])

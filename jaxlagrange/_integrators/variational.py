@@ -56,8 +56,8 @@ class Variational(AbstractIntegrator):
     9 substeps of ``γᵢ dt``, ``Σγᵢ = 1``). Constraints compose too: every substep is a constrained (RATTLE-type)
     step that lands on ``C = 0``. The order-4 and order-6 steps cost 3× and 9× the midpoint step.
 
-    A step is flagged (``ok = False``) when the last Newton correction is still above ``√ε`` relative to the
-    step's displacement scale ``|q| + h|q̇|`` (the iteration did not converge: ``dt`` too large for the system's
+    A step is flagged (``ok = False``) when the last Newton correction of some coordinate is still above ``√ε``
+    relative to that coordinate's displacement scale ``|qᵢ| + h|q̇ᵢ|`` (the iteration did not converge: ``dt`` too large for the system's
     time scales, or a mass matrix turning singular); ``simulate`` also flags saved states off ``C = 0``.
     """
 
@@ -132,9 +132,14 @@ class Variational(AbstractIntegrator):
                 dq = Air + AiB @ dlam
                 q1 = q1 - dq
                 lam = lam + dlam
-        # |h|: h < 0 in the backward substep of a composition
-        scale = jnp.max(jnp.abs(q1)) + jnp.abs(h) * jnp.max(jnp.abs(v)) + jnp.finfo(q.dtype).tiny
-        converged = jnp.max(jnp.abs(dq)) <= jnp.sqrt(jnp.finfo(q.dtype).eps) * scale
+        # Per coordinate, so that the test does not depend on the size of an unrelated coordinate (x = 1000
+        # beside a stiff y hid y's divergence): each correction against its own coordinate's displacement scale
+        # |q₁ᵢ| + |h||q̇ᵢ| (|h|: h < 0 in the backward substep of a composition), plus the rounding level of the
+        # whole state, eps·max, for a coordinate at rest at 0 that is coupled to large ones.
+        eps = jnp.finfo(q.dtype).eps
+        own = jnp.abs(q1) + jnp.abs(h) * jnp.abs(v)
+        scale = own + eps * jnp.max(own) + jnp.finfo(q.dtype).tiny
+        converged = jnp.all(jnp.abs(dq) <= jnp.sqrt(eps) * scale)
 
         p1 = d_terms(q1)[1]
         # Legendre map q̇ ↔ p at the new point; start from the midpoint-velocity extrapolation.
