@@ -27,6 +27,7 @@ from ._checks import (
     check_steps,
     check_structure,
     check_time,
+    check_time_grid,
 )
 from ._constraints import on_surface
 from ._fastmath import has_fast_path
@@ -496,6 +497,7 @@ def simulate(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
+    check_time_grid(t0, dt, steps, dtype)
     if save_from is None:
         save_every = check_save_every(save_every, steps)
         first, n_saves = 0, steps // save_every
