@@ -279,7 +279,9 @@ def check_state(problem: Problem, q, qdot, t, *, surface: bool = True) -> None:
     are independent, and (with ``surface``) the states lie on the constraint surface. Skipped where traced."""
     if is_tracer(q, qdot, t):
         return
-    data, static = partition(problem.replace(fast_math=False))
+    # the forces enter none of the checked quantities: without them a force that closes over traced values (the
+    # inputs of a loss under grad) leaves the checks concrete, and no unused check is compiled into the caller
+    data, static = partition(problem.replace(forces=None, fast_math=False, staged=False))
     res = _initial_quantities(data, q, qdot, t, static=static)
     if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
         return

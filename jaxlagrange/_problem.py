@@ -28,16 +28,10 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from ._route import entries_fit, fits_entries_size
 from ._system import System
 
 SOLVERS = ("cholesky", "lu", "pinv")
-
-# The scalar-entry route is used when ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is
-# about ``K n (n + 3) / 2`` scalar operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time
-# grows faster than linearly in it. Beyond, the array route, whose trace and compile time grow slowly with ``n``.
-_ENTRIES_MAX = 6
-_ENTRIES_BUDGET = 400
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +59,8 @@ class Problem:
         stays on only where it can pay: on the entry route, for a Lagrangian that calls ``sin`` or ``cos``."""
         if self.route != "auto":
             return self
-        route, trig = _choose_route(self, q, qdot, t)
+        size, trig = program_facts(self, q, qdot, t)
+        route = "entries" if entries_fit(q.shape[-1], size) else "arrays"
         return dataclasses.replace(self, route=route, fast_math=self.fast_math and route == "entries" and trig)
 
     def replace(self, **changes) -> Problem:
@@ -130,11 +125,15 @@ def _primitives(jaxpr) -> set:
     return out
 
 
-def _choose_route(problem: Problem, q, qdot, t) -> tuple[str, bool]:
-    """``(route, whether L calls sin or cos)``."""
-    n = q.shape[-1]
-    if n > _ENTRIES_MAX:
-        return "arrays", False
-    jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, as_time(t, q)).jaxpr
-    route = "entries" if jaxpr_size(jaxpr) * n * (n + 3) // 2 <= _ENTRIES_BUDGET else "arrays"
-    return route, bool(_primitives(jaxpr) & {"sin", "cos"})
+def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool]:
+    """``(size, trig)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None`` when ``n``
+    is too large for the entry route, untraced), and whether ``L`` or the forces call ``sin`` or ``cos``; what
+    ``_route`` decides from."""
+    if not fits_entries_size(q.shape[-1]):
+        return None, False
+    t = as_time(t, q)
+    jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
+    prims = _primitives(jaxpr)
+    if problem.forces is not None:
+        prims |= _primitives(jax.make_jaxpr(problem.forces)(q, qdot, t).jaxpr)
+    return jaxpr_size(jaxpr), bool(prims & {"sin", "cos"})

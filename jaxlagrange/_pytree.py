@@ -55,3 +55,23 @@ def is_batched(*xs: Any) -> bool:
         return False
 
     return any(batched(leaf) for leaf in jax.tree_util.tree_leaves(xs))
+
+
+def is_reverse(*xs: Any) -> bool:
+    """True when a leaf of ``xs`` is traced for reverse mode (``grad``, ``vjp``: a ``linearize`` tracer, or one
+    whose primal is); ``jvp`` and ``jacfwd`` trace forward mode and do not count."""
+    # as in is_batched: a private class, looked up defensively (without it, nothing counts as reverse)
+    try:
+        from jax._src.interpreters.ad import LinearizeTracer
+    except ImportError:  # pragma: no cover
+        return False
+
+    def reverse(x) -> bool:
+        while isinstance(x, jax.core.Tracer):
+            if isinstance(x, LinearizeTracer):
+                return True
+            # a jvp tracer's primal, or the value a vmap tracer batches
+            x = getattr(x, "primal", getattr(x, "val", None))
+        return False
+
+    return any(reverse(leaf) for leaf in jax.tree_util.tree_leaves(xs))

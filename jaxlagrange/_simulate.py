@@ -28,12 +28,13 @@ from ._checks import (
     check_time,
 )
 from ._constraints import on_surface
+from . import _route
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
-from ._problem import Problem, make_problem
+from ._problem import Problem, make_problem, program_facts
 from ._progress import NoProgressMeter, as_progress_meter
-from ._pytree import combine, is_batched, is_tracer, partition
+from ._pytree import combine, is_batched, is_reverse, is_tracer, partition
 from ._trajectory import Trajectory
 
 __all__ = ["simulate"]
@@ -46,6 +47,8 @@ def _scan_steps(step, carry, n: int, chunk: int | None):
     def body(c, _):
         return step(c), None
 
+    if n == 1:  # a loop of one trip would cost a loop's overhead per step (and twice that under grad)
+        return step(carry)
     if chunk is None or chunk >= n:
         return jax.lax.scan(body, carry, None, length=n)[0]
     n_chunks, rest = divmod(n, chunk)
@@ -127,23 +130,18 @@ def _all_finite(x):
 
 
 def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
+    # the route (``_route.decide``) is already in the problem: its route, fast_math and staged
     problem = combine(data, static)
-    like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
-    problem = problem.routed(like[0], like[1], t0)
     n_saves = steps // save_every
-    block, chunk = plan
-    fast = problem.fast_math and problem.route == "entries"
+    block, chunk = plan.block, plan.chunk
+    fast = problem.fast_math
     # With the fast sin/cos the batch is carried as one (B,) array per coordinate (see ``_entries``): measured on
     # the double pendulum, that layout is what lets XLA vectorize the polynomials (1.8× faster than (B, n) rows),
     # while with XLA's own sin/cos calls the (B, n) layout is faster (1.8×), so each route keeps its best layout
-    entrywise = fast and integrator.entrywise
+    entrywise = plan.columns
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
-        # and each evaluation of q̈ is compiled as its own unit (``_motion._staged``): on the double pendulum, 1.5×
-        # the steps per second at batch 4096 (1.1× for one trajectory). Not on the (B, n) layout, where it cost
-        # 6–18 % (exact sin/cos, float32, the constrained Cartesian pendulum).
-        problem = problem.replace(staged=True)
-    exact = problem.replace(fast_math=False)
+    exact = problem.replace(fast_math=False, staged=False)
 
     def observe(s):
         q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
@@ -168,9 +166,9 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed
 
-    if block is not None or chunk is not None:
+    if plan.remat:
         # reverse mode then recomputes each step next to its transpose instead of storing the step's
-        # intermediates across the segment: faster on CPU, and a segment costs its carries only
+        # intermediates: faster on CPU (``_route``), and a segment costs its carries only
         step = jax.checkpoint(step)
 
     def save(carry, _):
@@ -228,6 +226,8 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
 
 
 _BATCH = "batch"
+# ``_route.decide``'s forced choices (``{"route": "arrays"}``): set by benchmarks/workloads.py and tests only
+_FORCED: dict = {}
 _LANES = 8
 # Fewer trajectories than this per device are run on one device: the split would only add a copy.
 _MIN_PER_DEVICE = 16
@@ -248,47 +248,6 @@ def _pad(x, B_pad: int):
     # copies of the last trajectory: valid states, whose discarded results stay finite
     B = x.shape[0]
     return x if B_pad == B else jnp.concatenate([x, jnp.repeat(x[-1:], B_pad - B, axis=0)])
-
-
-# Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
-_MIN_CHECKPOINT_STEPS = 256
-
-
-def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, int | None]:
-    """The checkpointing plan ``(block, chunk)`` for reverse mode: ``block`` saves per checkpointed block of the
-    save loop, or ``chunk`` steps per checkpointed chunk of the steps between two saves (``None``: not used).
-
-    A segment of ``c`` steps (``√steps`` by default) is the unit of recomputation. When saves are closer than ``c``
-    steps, blocks of ``c // save_every`` saves are checkpointed; otherwise the steps between saves run in
-    checkpointed chunks of ``c``. Either way reverse mode keeps the saved outputs, about ``steps / c`` carried
-    states and one segment's intermediates: ``O(√steps)`` states beyond the outputs instead of ``O(steps)``.
-    """
-    if checkpoint is None:
-        if steps < _MIN_CHECKPOINT_STEPS:
-            return None, None
-        checkpoint = True
-    if checkpoint is False or (isinstance(checkpoint, (int, np.integer)) and checkpoint == 0):
-        return None, None
-    if checkpoint is True:
-        c = max(1, math.isqrt(steps))
-    elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
-        c = int(checkpoint)
-    else:
-        raise ValueError(
-            f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
-        )
-    if save_every > c:
-        return None, near_divisor(save_every, c)
-    return near_divisor(steps // save_every, max(1, c // save_every)), None
-
-
-def near_divisor(n: int, target: int) -> int:
-    """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
-    no remainder loop, so the step is compiled once instead of twice."""
-    divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
-    if not divisors:
-        return target
-    return min(divisors, key=lambda d: abs(math.log(d / target)))
 
 
 def simulate(
@@ -366,7 +325,6 @@ def simulate(
     check_dt(dt, dtype)
     check_time(t0)
     save_every = check_save_every(save_every, steps)
-    plan = _auto_chunk(steps, save_every, checkpoint)
     batch, n = q0.shape[:-1], q0.shape[-1]
     B = math.prod(batch)
     qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
@@ -379,19 +337,33 @@ def simulate(
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt)
     batched = is_batched(qf, vf, t0, dt, problem)
-    if fast_math is None:
-        # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
-        # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
-        # predicate stays unbatched) it pays: the double pendulum's gradient costs 3.5× less.
-        fast_math = has_fast_path(dtype) and jax.default_backend() == "cpu" and not batched
-    problem = problem.replace(fast_math=bool(fast_math))
+    mesh = _batch_mesh(B, devices, traced)
+    size, trig = program_facts(problem, qf[0], vf[0], t0)
+    workload = functools.partial(
+        _route.Workload,
+        batch=-(-B // (1 if mesh is None else mesh.size)),
+        save_every=save_every,
+        n=n,
+        state_bytes=2 * n * jnp.dtype(dtype).itemsize,
+        size=size,
+        trig=trig,
+        fast_dtype=has_fast_path(dtype) and jax.default_backend() == "cpu",
+        reverse=is_reverse(qf, vf, t0, dt, problem),
+        batched=batched,
+        entrywise=integrator.entrywise,
+    )
+
+    def route_of(run_steps: int) -> _route.Route:
+        return _route.decide(workload(steps=run_steps), fast_math=fast_math, checkpoint=checkpoint, **_FORCED)
+
+    plan = route_of(steps)
+    problem = problem.replace(route=plan.route, fast_math=plan.fast_math, staged=plan.staged)
 
     meter = as_progress_meter(progress)
     chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
-    per = near_divisor(n_saves, max(1, n_saves // chunks))
+    per = _route.near_divisor(n_saves, max(1, n_saves // chunks))
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
-    mesh = _batch_mesh(B, devices, traced)
     # Each device's share is padded to a multiple of _LANES when the fast polynomials run: XLA:CPU evaluates a
     # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
     # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
@@ -423,7 +395,7 @@ def simulate(
                 integrator=integrator,
                 steps=size * save_every,
                 save_every=save_every,
-                plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
+                plan=plan if len(sizes) == 1 else route_of(size * save_every),
                 mesh=mesh,
             )
             k = k + size * save_every

@@ -1,0 +1,155 @@
+"""How a run is compiled: the one place where the engine picks its route, from the workload.
+
+``simulate`` describes its workload (``Workload``: batch size, steps, the size of ``L``'s program, whether ``L`` or
+the forces call ``sin``/``cos``, and the transform it is traced under) and ``decide`` returns the ``Route``. Every
+rule below was measured by ``benchmarks/workloads.py`` (the table in ``benchmarks/RESULTS.md``), on a 2-core
+XLA:CPU, float64:
+
+================================  ==================================================================================
+choice                            rule (and why)
+================================  ==================================================================================
+``route``: ``"entries"`` or       ``"entries"`` (``_entries``: scalar entries, one fused loop) when ``n ≤ 6`` and the
+``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, and the
+                                  run is not differentiated in reverse mode; else ``"arrays"``. Under ``grad`` the
+                                  transposed scalar program is large: the double pendulum's swing-up gradient ran
+                                  20.6 ms on entries against 3.2 ms on arrays (one trajectory, 300 steps).
+``fast_math`` (``None``)          on when the backend is a CPU, the dtype has the polynomial path, ``L`` or the
+                                  forces call ``sin``/``cos``, the route is ``"entries"``, the run is neither under
+                                  an outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths)
+                                  nor in reverse mode, and the batch has at least ``_FAST_MIN_BATCH`` trajectories:
+                                  below, the per-step redo ``cond`` and the staged ``cond`` s cost more than the
+                                  polynomials save (one trajectory, 300 steps: 11.4 against 0.4 ms).
+``columns`` and ``staged``        with ``fast_math`` on a method that works entrywise: the batch is carried as one
+                                  ``(B,)`` array per coordinate and each evaluation of ``q̈`` is its own compiled unit
+                                  (``_motion._staged``); they pay only with the polynomials (see ``_simulate``).
+``checkpoint`` (``None``)         reverse mode recomputes each step next to its transpose (``jax.checkpoint`` on the
+                                  step) and, while the carried states of the whole run fit in ``_FLAT_BYTES``, keeps
+                                  one state per step in one flat scan; beyond, segments of ``√steps`` steps (nested,
+                                  checkpointed scans) bound the memory by ``O(√steps)`` states. Measured on the
+                                  swing-up gradient (one trajectory, 300 steps): per-step recompute 3.2 ms, √
+                                  segments 9.6 ms, storing every step's intermediates (``checkpoint=False``) 21.7 ms.
+================================  ==================================================================================
+
+A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+__all__ = ["Route", "Workload", "decide", "entries_fit", "fits_entries_size", "segments"]
+
+# The scalar-entry route is used when ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is
+# about ``K n (n + 3) / 2`` scalar operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time
+# grows faster than linearly in it. Beyond, the array route, whose trace and compile time grow slowly with ``n``.
+_ENTRIES_MAX = 6
+_ENTRIES_BUDGET = 400
+# Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.
+_FAST_MIN_BATCH = 16
+# Reverse mode keeps one carried state per step (a flat scan of checkpointed steps) while they fit in this many
+# bytes; beyond, √steps segments.
+_FLAT_BYTES = 4 * 2**20
+
+
+@dataclasses.dataclass(frozen=True)
+class Workload:
+    """What the route depends on: ``batch`` trajectories (per device) of ``steps`` steps, saved every
+    ``save_every``; ``n`` coordinates; ``state_bytes`` of one trajectory's carried state; ``size``: the scalar
+    operations of ``L`` (``None``: not traced, as for ``n > _ENTRIES_MAX``); ``trig``: ``L`` or the forces call
+    ``sin``/``cos``; ``fast_dtype``: the state's dtype has the polynomial path on this backend (a CPU);
+    ``reverse``: traced under ``grad``/``vjp``; ``batched``: traced under an outer ``vmap``; ``entrywise``: the
+    method can carry a batch as one array per coordinate."""
+
+    batch: int
+    steps: int
+    save_every: int
+    n: int
+    state_bytes: int
+    size: int | None = None
+    trig: bool = False
+    fast_dtype: bool = True
+    reverse: bool = False
+    batched: bool = False
+    entrywise: bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class Route:
+    """The decisions (see the module table). ``block``/``chunk``: the √-segments of reverse mode (``block`` saves
+    per checkpointed block, or ``chunk`` steps per checkpointed chunk between two saves, ``None``: not used);
+    ``remat``: each step recomputed next to its transpose."""
+
+    route: str
+    fast_math: bool
+    columns: bool
+    staged: bool
+    block: int | None
+    chunk: int | None
+    remat: bool
+
+
+def fits_entries_size(n: int) -> bool:
+    """Whether ``n`` coordinates may take the scalar-entry route at all (then ``L``'s program is measured)."""
+    return n <= _ENTRIES_MAX
+
+
+def entries_fit(n: int, size: int | None) -> bool:
+    """Whether the scalar-entry program of a Lagrangian of ``size`` scalar operations in ``n`` coordinates is small
+    enough to compile (module table)."""
+    return n <= _ENTRIES_MAX and size is not None and size * n * (n + 3) // 2 <= _ENTRIES_BUDGET
+
+
+def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route: str | None = None) -> Route:
+    """The ``Route`` of a workload; ``fast_math`` and ``checkpoint`` are ``simulate``'s arguments (``None``: the
+    table decides), ``route`` forces ``"entries"`` or ``"arrays"`` (benchmarks and tests)."""
+    if route is None:
+        # asked for, the polynomials bring their route along (they exist on the entry route only)
+        route = "entries" if entries_fit(w.n, w.size) and (not w.reverse or fast_math is True) else "arrays"
+    if fast_math is None:
+        fast_math = w.fast_dtype and not w.batched and not w.reverse and w.batch >= _FAST_MIN_BATCH
+    fast_math = bool(fast_math) and route == "entries" and w.trig
+    columns = fast_math and w.entrywise
+    block, chunk, remat = _checkpoint_plan(w, checkpoint)
+    return Route(route, fast_math, columns, columns, block, chunk, remat)
+
+
+def _checkpoint_plan(w: Workload, checkpoint) -> tuple[int | None, int | None, bool]:
+    if checkpoint is False or (isinstance(checkpoint, (int, np.integer)) and not isinstance(checkpoint, bool)
+                               and checkpoint == 0):
+        return None, None, False
+    if checkpoint is None:
+        if w.steps * w.batch * w.state_bytes <= _FLAT_BYTES:
+            return None, None, True
+        checkpoint = True
+    if checkpoint is True:
+        c = max(1, math.isqrt(w.steps))
+    elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
+        c = int(checkpoint)
+    else:
+        raise ValueError(
+            f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
+        )
+    block, chunk = segments(w.steps, w.save_every, c)
+    return block, chunk, True
+
+
+def segments(steps: int, save_every: int, c: int) -> tuple[int | None, int | None]:
+    """``(block, chunk)`` for segments of ``c`` steps: when saves are closer than ``c`` steps, blocks of
+    ``c // save_every`` saves are checkpointed; otherwise the steps between saves run in checkpointed chunks of
+    ``c``. Either way reverse mode keeps the saved outputs, about ``steps / c`` carried states and one segment's
+    intermediates: ``O(√steps)`` states beyond the outputs for ``c = √steps``."""
+    if save_every > c:
+        return None, near_divisor(save_every, c)
+    return near_divisor(steps // save_every, max(1, c // save_every)), None
+
+
+def near_divisor(n: int, target: int) -> int:
+    """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
+    no remainder loop, so the step is compiled once instead of twice."""
+    divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
+    if not divisors:
+        return target
+    return min(divisors, key=lambda d: abs(math.log(d / target)))
