@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from ._cache import cache_dir, enable_compile_cache
 from ._load import user_error
 from ._options import CLIError, Parser, system_options
 from ._output import STDERR, error
@@ -37,6 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"jaxlagrange {jl.__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     common = system_options()
+    common.add_argument(
+        "--no-compile-cache",
+        dest="compile_cache",
+        action="store_false",
+        help=f"do not keep compiled programs in {cache_dir()} (JAX's persistent compilation cache)",
+    )
     for command in (list_command, run, sweep, fit):
         command.register(sub, common)
     return parser
@@ -60,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
 
             if argv is None:
                 _one_device_per_core(jax)
+                if getattr(args, "compile_cache", True):
+                    enable_compile_cache(jax)
 
             # The command is a program, not a library call: it computes in float64 unless asked not to. The scoped
             # context manager leaves the global configuration (and an in-process caller's setting) untouched.
