@@ -240,7 +240,7 @@ def sym_planar_quadrotor(p):
     return (x, z, th), (vx, vz, w), t, L, None, [-(f1 + f2) * sp.sin(th), (f1 + f2) * sp.cos(th), d * (f1 - f2)]
 
 
-def sym_cart_pole(p):
+def sym_cart_pole_multibody(p):
     # Cart M at x, uniform pole m, l at angle θ from the upright: centre (x + (l/2) sin θ, (l/2) cos θ).
     (x, th), (vx, w), t = _coords(2)
     M, m, l, g = p["M"], p["m"], p["l"], p["g"]
@@ -275,7 +275,7 @@ CASES = {
     "sliding_pendulum_cartesian": (sym_sliding_cartesian, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
     "planar_arm": (sym_planar_arm, {"m1": 1.2, "m2": 0.7, "l1": 0.9, "l2": 0.6, "g": 9.7, "b": 0.2}, {}),
     "planar_quadrotor": (sym_planar_quadrotor, {"m": 0.6, "J": 0.02, "d": 0.25, "g": 9.8, "f1": 3.1, "f2": 2.6}, {}),
-    "cart_pole_multibody": (sym_cart_pole, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
+    "cart_pole_multibody": (sym_cart_pole_multibody, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
     "driven_pendulum_cartesian": (
         sym_driven_cartesian,
         {"m1": 1.4, "m2": 0.7, "l": 0.9, "g": 9.6, "A": 0.3, "omega": 4.0},
