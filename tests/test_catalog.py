@@ -388,6 +388,7 @@ GRID = {"dt": 1e-3, "steps": 300, "save_every": 30}
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_simulate_runs_with_both_methods(defaults, name):
     # Both integrators run from the defaults, keep constrained motion on C = 0, and agree with each other (explicit
     # RK4 against the implicit variational midpoint scheme) to the latter's O(dt²) accuracy.

@@ -37,6 +37,7 @@ def data(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_length_that_made_the_data(capsys, tmp_path, data):
     # The data were integrated with l = 1.3 and the fit starts from l = 1: g/l sets φ̈ = −(g/l) sin φ, so with g
     # fixed the fit must land on the generator's l. The JSON, the table and a rerun of the refitted model agree.

@@ -42,6 +42,7 @@ def test_multiplier_and_radial_force_match_seed():
 
 
 @pytest.mark.parametrize("method", ["rk4", "variational"])
+@pytest.mark.slow
 def test_no_drift_over_1e5_coarse_steps(method):
     # dt = 1e-2 over 10⁵ steps: |C| ≤ 1e-10, |dC/dt| ≤ 1e-8; variational energy bounded with no secular drift.
     q0, v0 = _on_circle(1.0, 0.0)  # released at 1 rad (57°)

@@ -47,6 +47,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_batch_split_over_two_devices_is_bitwise_the_same():
     out = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=220)
     assert out.returncode == 0 and "OK" in out.stdout, out.stdout[-2000:] + out.stderr[-3000:]

@@ -72,6 +72,7 @@ def rel_errors(params, keys=("m2", "l2")):
     return {k: abs(float(params[k]) / TRUE[k] - 1) for k in keys}
 
 
+@pytest.mark.slow
 def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     # 3 s of a double pendulum, 301 samples, σ = 1e-3 on q and q̇: m2 and l2 from 25% off to within 1%.
     # Levenberg–Marquardt (the default for two parameters) and Gauss–Newton reach the minimum L-BFGS reaches, in
@@ -94,6 +95,7 @@ def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     np.testing.assert_allclose(lbfgs.covariance, res.covariance, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_recovers_from_several_chaotic_trajectories_at_once():
     # three high-energy (chaotic) runs stacked on a leading axis; multiple shooting keeps the loss smooth
     y0s = [[2.0, 2.5, 0.0, 0.0], [2.5, -1.0, 0.0, 1.0], [3.0, 0.5, -1.0, 0.0]]
@@ -108,6 +110,7 @@ def test_recovers_from_several_chaotic_trajectories_at_once():
     assert res.initial_states.q.shape == (3, 30, 2)
 
 
+@pytest.mark.slow
 def test_unobserved_velocities_are_fitted():
     # q only (σ = 1e-3): the windows' initial states become parameters, started from finite differences
     t, q, _ = measure(double_pendulum_rhs(TRUE), [1.2, -0.6, 0.0, 0.0], 3.0, 0.01, 1e-3, seed=1)
@@ -148,6 +151,7 @@ def test_damping_force_and_mass_together():
     assert abs(float(res.params["c"]) / true_c - 1) < 0.02
 
 
+@pytest.mark.slow
 def test_neural_network_potential_term():
     # L = ½ẋ² − ½ k x² − NN(x) with a small tanh MLP in plain jnp learns the quartic part of V = ½x² + ½x⁴
     t = np.arange(201) * 0.02
@@ -348,11 +352,13 @@ def test_covariance_matches_the_closed_form_gauss_newton_estimate():
     assert abs(k - k_true) < 3 * np.sqrt(var) and res.unidentified == ()
 
 
-def test_stderr_coverage_over_100_noise_seeds():
-    # 100 damped oscillators q̈ = −k q − c q̇ with their own (k, c) and their own noise (σ = 0.01), fitted together
-    # as one 100-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
-    # (with σ² pooled), and one compiled fit stands for 100. Data: SciPy DOP853 at rtol 1e-12.
-    P, sigma = 100, 0.01
+@pytest.mark.slow
+def test_stderr_coverage_over_noise_seeds():
+    # 24 damped oscillators q̈ = −k q − c q̇ with their own (k, c) and their own noise (σ = 0.01), fitted together
+    # as one 24-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
+    # (with σ² pooled), and one compiled fit stands for 24. Data: SciPy DOP853 at rtol 1e-12. The same study over
+    # 100 seeds and more, with tighter bands: benchmarks/bench_stderr_coverage.py.
+    P, sigma = 24, 0.01
     rng = np.random.default_rng(11)
     k_true, c_true = rng.uniform(1.5, 2.5, P), rng.uniform(0.2, 0.4, P)
     t = np.arange(31) * 0.1
@@ -390,8 +396,9 @@ def test_stderr_coverage_over_100_noise_seeds():
         ]
     )
     within3 = [int(np.sum(np.abs(zi) < 3)) for zi in (z[:P], z[P:])]
-    assert min(within3) >= 95, within3
-    assert 0.55 <= np.mean(np.abs(z) < 1) <= 0.80, np.mean(np.abs(z) < 1)  # nominal 68%
+    assert min(within3) >= P - 1, within3  # nominal 99.7%: at most one of P outside 3σ
+    # nominal 68%, ±3 binomial standard deviations over 2P values: fails for stderr off by about 1.6× either way
+    assert 0.48 <= np.mean(np.abs(z) < 1) <= 0.88, np.mean(np.abs(z) < 1)
 
 
 def test_plane_pendulum_mass_is_flagged_unidentifiable():

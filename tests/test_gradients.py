@@ -248,6 +248,7 @@ MEMORY_CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_reverse_mode_memory_is_bounded_by_checkpointing():
     # peak RSS of grad(final-state loss): flat in the step count with checkpointing, growing ∝ steps without it
     batch = 16

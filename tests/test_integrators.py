@@ -63,6 +63,7 @@ def test_convergence_order(method, order, dts, system):
     assert abs(slope - order) < 0.3
 
 
+@pytest.mark.slow
 def test_variational_energy_bounded_over_1e5_steps():
     # Symplectic integration of a conservative system: energy error oscillates, bounded, with no secular drift.
     q0, v0 = jnp.array([1.2, -0.4]), jnp.array([0.0, 0.0])

@@ -56,6 +56,7 @@ def test_integrable_motion_has_zero_exponent():
     assert abs(float(lam)) <= np.log(w) / (dt * steps) + 1e-6
 
 
+@pytest.mark.slow
 def test_integrable_shear_decays_like_log_t_over_t():
     # pendulum libration: the period depends on the energy, so |δx| grows linearly in t (shear, no exponential
     # growth): |δx(t)| / t = exp(λ(t) t) / t levels off and λ(t) ≈ (ln t + const) / t

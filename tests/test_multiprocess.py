@@ -55,6 +55,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_sweep_across_two_processes(tmp_path):
     script = tmp_path / "worker.py"
     script.write_text(WORKER)

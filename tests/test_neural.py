@@ -88,6 +88,7 @@ def pendulum_accelerations(q, v):
     return -9.81 * jnp.sin(q)
 
 
+@pytest.mark.slow
 def test_structured_model_trains_on_accelerations_with_optax():
     # Adam on the mean squared error of q̈ (the LNN training objective) for a plane pendulum: the loss falls 10×
     qs, vs = random_states(jax.random.key(6), 256, 1, jnp.float64)

@@ -31,6 +31,7 @@ def test_notebooks_exist():
 
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+@pytest.mark.slow
 def test_notebook_executes(path, tmp_path):
     nb = nbformat.read(path, as_version=4)
     # the checkout's own packages first, whatever is installed

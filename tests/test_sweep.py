@@ -57,6 +57,7 @@ SWEEP_CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_sweep_sharded_over_four_devices_matches_one_by_one():
     # the same run per parameter value as jl.simulate, split over 4 (forced host) devices, P divisible by 4 or not
     env = {

@@ -40,6 +40,7 @@ def test_composition_fractions():
 
 
 @pytest.mark.parametrize("order, dts, tol", [(4, [0.02, 0.01, 0.005, 0.0025], 0.35), (6, [0.02, 0.01, 0.005], 0.5)])
+@pytest.mark.slow
 def test_measured_order(order, dts, tol):
     q0, v0 = np.array([1.0, -0.5]), np.array([0.0, 0.3])
     T = 1.0
@@ -93,6 +94,7 @@ def test_constrained_order_4():
 
 
 @pytest.mark.parametrize("order", [4, 6])
+@pytest.mark.slow
 def test_energy_bounded_over_1e5_steps(order):
     # the plane pendulum by angle at 10⁵ steps: a symplectic map keeps the energy error bounded, no drift
     L = lambda q, v, t: 0.5 * v @ v + jnp.cos(q[0])
