@@ -132,6 +132,7 @@ def test_time_dependent_lagrangian_reports_no_energy_law(capsys):
     assert "with variational" in out
 
 
+@pytest.mark.slow
 def test_every_catalog_system_runs(capsys):
     # Every catalog system integrates from its defaults; conservative ones keep E to rounding over 20 tiny steps,
     # constrained ones stay on C = 0.
@@ -265,6 +266,7 @@ def test_progress_bar_and_speed_come_from_the_library_meter(capsys):
     assert 0 < first <= total and speed > 0
 
 
+@pytest.mark.slow
 def test_plot_and_animation_from_the_command_line(capsys, tmp_path):
     png, gif = tmp_path / "dp.png", tmp_path / "dp.gif"
     rc, out, err = cli(

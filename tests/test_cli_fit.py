@@ -83,6 +83,7 @@ def test_fit_of_the_closed_form_pendulum_from_a_plain_npz(capsys, tmp_path):
     assert abs(_fitted("l", out) - l) < 1e-3
 
 
+@pytest.mark.slow
 def test_fit_with_the_damped_model_finds_no_friction(capsys, data):
     # Frictionless data fitted with m l² φ̈ + m g l sin φ = −b φ̇: the misfit vanishes only at b = 0, l = 1.3. The
     # file says another system made it, which is allowed but said on stderr.
@@ -93,6 +94,7 @@ def test_fit_with_the_damped_model_finds_no_friction(capsys, data):
     assert abs(_fitted("l", out) - 1.3) < 1e-3
 
 
+@pytest.mark.slow
 def test_only_g_over_l_is_identifiable_from_a_batch(capsys, tmp_path):
     # φ̈ = −(g/l) sin φ: three pendulums made with g = 3.7, l = 1.3, refitted with g kept at 9.81, give the same
     # g/l, so l = 1.3 · 9.81/3.7; the file's g differs from the fixed one, which is said on stderr.
