@@ -145,6 +145,16 @@ def _check_model(model, params0, n: int, dtype):
         raise ValueError(f"the model's Lagrangian must return a scalar, got shape {getattr(out, 'shape', out)}")
 
 
+def _tolerances(given) -> solve.Tolerances:
+    given = {} if given is None else given
+    if not isinstance(given, dict) or set(given) - set(solve.Tolerances._fields):
+        raise ValueError(f"tolerances must be a dict with keys among {solve.Tolerances._fields}, got {given!r}")
+    tol = solve.Tolerances(**given)
+    if not (tol.gtol >= 0 and tol.xtol >= 0 and tol.explode > 1):
+        raise ValueError(f"tolerances: gtol and xtol must be >= 0 and explode > 1, got {tol}")
+    return tol
+
+
 def _check_options(steps, dt, window, log_every):
     steps = check_steps(steps)
     if is_tracer(dt):
@@ -179,7 +189,7 @@ def fit(
     callback: Callable | None = None,
     uncertainty: bool | None = None,
     rcond: float | None = None,
-    tolerances: solve.Tolerances | None = None,
+    tolerances: dict | None = None,
     controls=None,
     **simulate_options,
 ) -> FitResult:
@@ -238,8 +248,9 @@ def fit(
       uncertainty: compute the covariance and identifiability at the fit (default True).
       rcond: relative singular-value threshold for a structurally undetermined direction; default ``√ε`` of the
         data's dtype (1.5e-8 in float64, 3.5e-4 in float32).
-      tolerances: ``_fit_solve.Tolerances(gtol=1e-2, xtol=1e-10, explode=1e8)``, the convergence criterion and
-        the divergence guard.
+      tolerances: a dict overriding ``gtol=1e-2``, ``xtol=1e-10`` (the convergence criterion, see
+        ``FitResult.convergence``) and ``explode=1e8`` (the factor by which a parameter may move from its start
+        before the fit stops as diverged).
       controls: the logged input, ``(S − 1, k)`` or ``(..., S − 1, k)`` with the batch axes of ``observed.q``:
         row ``i`` is held from ``t_i`` to ``t_{i+1}`` (over whole integration steps, since every observation
         interval is a multiple of ``dt``). The model's forces then take it, ``Q(q, qdot, t, u)``, as in
@@ -255,7 +266,7 @@ def fit(
     """
     start = time.perf_counter()
     steps, dt, every = _check_options(steps, dt, window, log_every)
-    tol = solve.Tolerances() if tolerances is None else tolerances
+    tol = _tolerances(tolerances)
     # observations → window plan → parameters → residual function
     obs = observations(observed)
     plan = window_plan(grid_indices(obs.t, dt), window)

@@ -444,3 +444,18 @@ def test_schur_complement_step_equals_the_dense_solve():
     )
     np.testing.assert_allclose(np.concatenate([dx, np.ravel(ds)]), dense, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.ravel(Jd), J @ dense, rtol=1e-9, atol=1e-12)
+
+
+def test_optimistix_instance_and_tolerances():
+    # an optimistix solver instance runs on the flattened residuals (dense), and the result is judged by the same
+    # criterion as every other optimizer; tolerances= tightens it
+    import optimistix as optx
+
+    obs = oscillator_data()
+    model = lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]})
+    res = jl.fit(model, {"k": 1.8}, obs, dt=0.05, steps=50, optimizer=optx.LevenbergMarquardt(rtol=1e-10, atol=1e-12))
+    assert res.optimizer == "LevenbergMarquardt" and res.converged and abs(float(res.params["k"]) - 2.0) < 1e-4
+    tight = jl.fit(model, {"k": 1.8}, obs, dt=0.05, tolerances={"gtol": 1e-6})
+    assert tight.converged and tight.convergence.gtol == 1e-6
+    with pytest.raises(ValueError, match="tolerances must be a dict"):
+        jl.fit(model, {"k": 1.8}, obs, dt=0.05, tolerances={"rtol": 1.0})
