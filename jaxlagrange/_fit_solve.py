@@ -169,16 +169,23 @@ RUNNING, CONVERGED, EXHAUSTED, CALLBACK, STALLED, DIVERGED, NONFINITE = range(7)
 def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds, report, every):
     """Up to ``steps`` Levenberg–Marquardt trials on the structured residuals.
 
-    The loop runs on the host around one compiled function of the model, the residuals with their Jacobian
-    (``linearize``, also at each trial point: a rejected trial wastes ``k + d`` tangents, but a second compiled
-    function of the model, the residuals alone, would cost more compile time than a fit's iterations cost to
-    run), and the model-free linear algebra, compiled once per shape for every fit (``damped_step``,
-    ``criterion_jit``). ``report(i, loss, x) -> stop`` runs every ``every`` trials.
+    The loop runs on the host around the compiled residuals with their Jacobian (``linearize``) and the model-free
+    linear algebra, compiled once per shape for every fit (``damped_step``, ``criterion_jit``). With up to 16
+    tangents (``k + d``) each trial point is linearized at once: a rejected trial wastes those tangents, but a
+    second compiled function of the model, the residuals alone, costs more compile time than a fit's iterations
+    cost to run (measured on the cart-pole: 7 s to compile the Jacobian, 0.03 s to run it). With more tangents the
+    trial evaluates the residuals first. ``report(i, loss, x) -> stop`` runs every ``every`` trials.
 
     Returns ``(x, s, losses (done,), done, code, culprit, lin)``: ``losses[i]`` is the loss before trial ``i`` (at
     the last accepted iterate), ``code`` why it stopped (``CONVERGED`` … ``NONFINITE``), ``culprit`` the entry of
     ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point."""
     lin_fn = jax.jit(lambda x, s, data: linearize(R, x, s, data))
+    # many tangents: a rejected trial would waste them, so trials evaluate the residuals alone first
+    rss_fn = (
+        jax.jit(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
+        if x0.size + (0 if s0 is None else s0.shape[1]) > 16
+        else None
+    )
     x, s = x0, s0
     lin = lin_fn(x, s, data)
     D = _scaling(lin, None)
@@ -189,14 +196,15 @@ def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds
     while code == RUNNING and i < steps:
         losses.append(rss / n_obs)
         x1, s1, pred, where, exploded = damped_step(lin, x, s, lam, D, bounds)
-        lin1 = lin_fn(x1, s1, data)
-        rss1, pred = float(jnp.sum(lin1.r**2)), float(pred)
+        lin1 = lin_fn(x1, s1, data) if rss_fn is None else None
+        rss1 = float(jnp.sum(lin1.r**2)) if rss_fn is None else float(rss_fn(x1, s1, data))
+        pred = float(pred)
         rho = (rss - rss1) / pred if pred > 0 else -np.inf
         accept = np.isfinite(rss1) and rss1 < rss and (opts.gauss_newton or rho > 1e-4)
         if accept and bool(exploded):
             code, culprit = DIVERGED, int(where)
         elif accept:
-            x, s, rss, lin = x1, s1, rss1, lin1
+            x, s, rss, lin = x1, s1, rss1, lin_fn(x1, s1, data) if lin1 is None else lin1
             D = _scaling(lin, D)
             if not opts.gauss_newton:
                 lam *= max(1 / 3, 1 - (2 * rho - 1) ** 3)
