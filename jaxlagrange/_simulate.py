@@ -8,6 +8,7 @@ it could be trusted; the first failed step of each trajectory is kept in the car
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -26,14 +27,16 @@ from ._checks import (
     check_steps,
     check_structure,
     check_time,
+    check_time_grid,
 )
 from ._constraints import on_surface
+from . import _route
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
-from ._problem import Problem, forces_take_input, make_problem, with_input
+from ._problem import Problem, forces_take_input, make_problem, program_facts, with_input
 from ._progress import NoProgressMeter, as_progress_meter
-from ._pytree import combine, is_batched, is_tracer, partition
+from ._pytree import combine, is_batched, is_reverse, is_tracer, partition
 from ._trajectory import Trajectory
 
 __all__ = ["simulate"]
@@ -46,6 +49,8 @@ def _scan_steps(step, carry, n: int, chunk: int | None):
     def body(c, _):
         return step(c), None
 
+    if n == 1:  # a loop of one trip would cost a loop's overhead per step (and twice that under grad)
+        return step(carry)
     if chunk is None or chunk >= n:
         return jax.lax.scan(body, carry, None, length=n)[0]
     n_chunks, rest = divmod(n, chunk)
@@ -142,23 +147,18 @@ def _all_finite(x):
 
 
 def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, hold):
+    # the route (``_route.decide``) is already in the problem: its route, fast_math and staged
     problem = combine(data, static)
-    like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
-    problem = problem.routed(like[0], like[1], t0)
     n_saves = steps // save_every
-    block, chunk = plan
-    fast = problem.fast_math and problem.route == "entries"
+    block, chunk = plan.block, plan.chunk
+    fast = problem.fast_math
     # With the fast sin/cos the batch is carried as one (B,) array per coordinate (see ``_entries``): measured on
     # the double pendulum, that layout is what lets XLA vectorize the polynomials (1.8× faster than (B, n) rows),
     # while with XLA's own sin/cos calls the (B, n) layout is faster (1.8×), so each route keeps its best layout
-    entrywise = fast and integrator.entrywise
+    entrywise = plan.columns
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
-        # and each evaluation of q̈ is compiled as its own unit (``_motion._staged``): on the double pendulum, 1.5×
-        # the steps per second at batch 4096 (1.1× for one trajectory). Not on the (B, n) layout, where it cost
-        # 6–18 % (exact sin/cos, float32, the constrained Cartesian pendulum).
-        problem = problem.replace(staged=True)
-    exact = problem.replace(fast_math=False)
+    exact = problem.replace(fast_math=False, staged=False)
 
     def observe(s):
         q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
@@ -190,9 +190,9 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed
 
-    if block is not None or chunk is not None:
+    if plan.remat:
         # reverse mode then recomputes each step next to its transpose instead of storing the step's
-        # intermediates across the segment: faster on CPU, and a segment costs its carries only
+        # intermediates: faster on CPU (``_route``), and a segment costs its carries only
         step = jax.checkpoint(step)
 
     def save(carry, _):
@@ -221,8 +221,8 @@ def _stack_state(state):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold"))
-def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold):
+@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold", "first"))
+def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold, first):
     """The saves joined into a ``Trajectory`` (multipliers and failure report included) in one compiled call:
     done op by op, this post-processing cost a fresh process more than a short run itself."""
     B = math.prod(batch)
@@ -230,8 +230,10 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
     vs = jnp.concatenate(v_parts, axis=1)[:B]
     failed = failed[:B]
     S, n = qs.shape[1], qs.shape[2]
-    ts = t0 + dt * jnp.arange(S, dtype=qs.dtype) * save_every
-    problem = combine(data, static).replace(fast_math=False)
+    # saved index i is the state after step first + i · save_every
+    steps_at = first + jnp.arange(S) * save_every
+    ts = t0 + dt * steps_at.astype(qs.dtype)
+    problem = combine(data, static).replace(fast_math=False, staged=False)
     lam = None
     if problem.constrained:
         problem = problem.routed(qs[0, 0], vs[0, 0], ts[0])
@@ -240,7 +242,7 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
             lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
         else:
             # the multipliers of a saved state are those of the step that starts there (the last knot at the end)
-            knots = jnp.minimum(jnp.arange(S) * save_every // hold, U.shape[-2] - 1)
+            knots = jnp.minimum(steps_at // hold, U.shape[-2] - 1)
             us = U[knots] if U.ndim == 2 else U[:B][:, knots]
             axis = None if U.ndim == 2 else 0
             over_batch = jax.vmap(
@@ -248,7 +250,8 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
             )
             lam = jax.vmap(over_batch, in_axes=(1, 1, 0, 0 if U.ndim == 2 else 1), out_axes=1)(qs, vs, ts, us)
         lam = lam.reshape(*batch, S, lam.shape[-1])
-    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
+    # the first save at or after the failed step (the first save, for a failure in the transient)
+    failed_at = jnp.where(failed < 0, -1, jnp.maximum(0, failed - first + save_every - 1) // save_every)
     return Trajectory(
         ts,
         qs.reshape(*batch, S, n),
@@ -260,6 +263,8 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, ba
 
 
 _BATCH = "batch"
+# ``_route.decide``'s forced choices (``{"route": "arrays"}``): set by benchmarks/workloads.py and tests only
+_FORCED: dict = {}
 _LANES = 8
 # Fewer trajectories than this per device are run on one device: the split would only add a copy.
 _MIN_PER_DEVICE = 16
@@ -274,6 +279,42 @@ def _batch_mesh(B: int, devices, traced: bool) -> Mesh | None:
     if len(devs) < 2 or (devices is None and B < _MIN_PER_DEVICE * len(devs)):
         return None
     return Mesh(np.asarray(devs), (_BATCH,))
+
+
+@dataclasses.dataclass(frozen=True)
+class FromStep:
+    """``save_from`` given as the step index of the first save (``jl.sweep`` resolves the time once, outside its
+    compiled call, where ``t0`` and ``dt`` are traced)."""
+
+    step: int
+
+
+def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
+    """``(first, n_saves)`` for ``save_from``: ``first`` the first step ``k`` whose grid time ``t0 + k dt`` is
+    ``≥ save_from`` (a time within ``10⁻⁹`` steps of a grid time counts as that grid time, so that ``save_from=1.0``
+    with ``dt=0.01`` is step 100, not 101 by rounding), then ``n_saves`` saves every ``save_every`` steps up to
+    ``steps``. ``save_every`` need not divide ``steps``: the run ends at the last save."""
+    if not isinstance(save_every, (int, np.integer)) or isinstance(save_every, bool) or save_every < 1:
+        raise ValueError(f"save_every must be a positive integer, got {save_every!r}")
+    if isinstance(save_from, FromStep):
+        return save_from.step, (steps - save_from.step) // int(save_every)
+    if is_tracer(save_from, t0, dt):
+        raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
+    try:
+        ts = float(save_from)
+    except (TypeError, ValueError):
+        raise ValueError(f"save_from must be a finite real number (a time), got {save_from!r}") from None
+    if not math.isfinite(ts):
+        raise ValueError(f"save_from must be finite, got {save_from!r}")
+    t0, dt = float(t0), float(dt)
+    end = t0 + steps * dt
+    x = (ts - t0) / dt
+    first = 0 if x <= 0 else (round(x) if abs(x - round(x)) <= 1e-9 * max(1.0, abs(x)) else math.ceil(x))
+    if first > steps:
+        raise ValueError(
+            f"save_from={save_from!r} is beyond the end of the run (t0 + steps·dt = {end:g}): nothing would be saved"
+        )
+    return first, (steps - first) // int(save_every)
 
 
 def _check_controls(controls, steps: int, dtype):
@@ -324,47 +365,6 @@ def _pad(x, B_pad: int):
     return x if B_pad == B else jnp.concatenate([x, jnp.repeat(x[-1:], B_pad - B, axis=0)])
 
 
-# Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
-_MIN_CHECKPOINT_STEPS = 256
-
-
-def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, int | None]:
-    """The checkpointing plan ``(block, chunk)`` for reverse mode: ``block`` saves per checkpointed block of the
-    save loop, or ``chunk`` steps per checkpointed chunk of the steps between two saves (``None``: not used).
-
-    A segment of ``c`` steps (``√steps`` by default) is the unit of recomputation. When saves are closer than ``c``
-    steps, blocks of ``c // save_every`` saves are checkpointed; otherwise the steps between saves run in
-    checkpointed chunks of ``c``. Either way reverse mode keeps the saved outputs, about ``steps / c`` carried
-    states and one segment's intermediates: ``O(√steps)`` states beyond the outputs instead of ``O(steps)``.
-    """
-    if checkpoint is None:
-        if steps < _MIN_CHECKPOINT_STEPS:
-            return None, None
-        checkpoint = True
-    if checkpoint is False or (isinstance(checkpoint, (int, np.integer)) and checkpoint == 0):
-        return None, None
-    if checkpoint is True:
-        c = max(1, math.isqrt(steps))
-    elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
-        c = int(checkpoint)
-    else:
-        raise ValueError(
-            f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
-        )
-    if save_every > c:
-        return None, near_divisor(save_every, c)
-    return near_divisor(steps // save_every, max(1, c // save_every)), None
-
-
-def near_divisor(n: int, target: int) -> int:
-    """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
-    no remainder loop, so the step is compiled once instead of twice."""
-    divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
-    if not divisors:
-        return target
-    return min(divisors, key=lambda d: abs(math.log(d / target)))
-
-
 def simulate(
     L: Callable,
     q0,
@@ -386,6 +386,7 @@ def simulate(
     devices=None,
     fast_math: bool | None = None,
     controls=None,
+    save_from=None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -397,7 +398,7 @@ def simulate(
       constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``, or ``Q(q, qdot, t, u)``
         with ``controls``.
       velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
-      save_every: keep every ``save_every``-th state (must divide ``steps``).
+      save_every: keep every ``save_every``-th state (must divide ``steps``, except with ``save_from``).
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
         (any invertible ``M``), ``"pinv"`` (least squares).
       checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
@@ -429,10 +430,16 @@ def simulate(
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
         by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
         ``U`` in reverse and forward mode, with the same checkpointed memory bound.
+      save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
+        ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
+        beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
+        (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
+        times; ``failed_at`` is 0 for a failure in the transient.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-      failed_at (...))``, ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``. A trajectory whose
+      failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
+      in the dtype of ``q0``/``qdot0``. A trajectory whose
       state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
       ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
@@ -449,8 +456,12 @@ def simulate(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
-    save_every = check_save_every(save_every, steps)
-    plan = _auto_chunk(steps, save_every, checkpoint)
+    check_time_grid(t0, dt, steps, dtype)
+    if save_from is None:
+        save_every = check_save_every(save_every, steps)
+        first, n_saves = 0, steps // save_every
+    else:
+        first, n_saves = save_grid(save_from, t0, dt, steps, save_every)
     U, hold = (None, None) if controls is None else _check_controls(controls, steps, dtype)
     if U is not None and U.ndim > 2:
         try:
@@ -470,25 +481,40 @@ def simulate(
     u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
     _check_forces_input(problem, qf[0], vf[0], t0, u_row)
     m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
-    n_saves = steps // save_every
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt, U)
     batched = is_batched(qf, vf, t0, dt, problem, U)
-    if fast_math is None:
-        # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
-        # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
-        # predicate stays unbatched) it pays: the double pendulum's gradient costs 3.5× less.
-        fast_math = has_fast_path(dtype) and jax.default_backend() == "cpu" and not batched
-    problem = problem.replace(fast_math=bool(fast_math))
+    mesh = _batch_mesh(B, devices, traced)
+    size, trig = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    workload = functools.partial(
+        _route.Workload,
+        batch=-(-B // (1 if mesh is None else mesh.size)),
+        n=n,
+        state_bytes=2 * n * jnp.dtype(dtype).itemsize,
+        size=size,
+        trig=trig,
+        fast_dtype=has_fast_path(dtype) and jax.default_backend() == "cpu",
+        reverse=is_reverse(qf, vf, t0, dt, problem, U),
+        batched=batched,
+        entrywise=integrator.entrywise,
+    )
+
+    def route_of(run_steps: int, every: int = save_every) -> _route.Route:
+        return _route.decide(
+            workload(steps=run_steps, save_every=every), fast_math=fast_math, checkpoint=checkpoint, **_FORCED
+        )
+
+    plan = route_of(n_saves * save_every) if n_saves else None
+    decided = plan or route_of(max(first, 1))
+    problem = problem.replace(route=decided.route, fast_math=decided.fast_math, staged=decided.staged)
 
     meter = as_progress_meter(progress)
     chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
-    per = near_divisor(n_saves, max(1, n_saves // chunks))
+    per = _route.near_divisor(n_saves, max(1, n_saves // chunks))
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
-    mesh = _batch_mesh(B, devices, traced)
     # Each device's share is padded to a multiple of _LANES when the fast polynomials run: XLA:CPU evaluates a
     # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
     # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
@@ -513,6 +539,28 @@ def simulate(
     qs, vs = [qf[:, None]], [vf[:, None]]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
     try:
+        if first:
+            # the transient: one save of its last state, the steps in between in a scan with no outputs
+            state, failed, q_c, v_c = _run(
+                data,
+                state,
+                failed,
+                k,
+                t0,
+                dt,
+                U,
+                static=static,
+                integrator=integrator,
+                steps=first,
+                save_every=first,
+                plan=route_of(first, first),
+                mesh=mesh,
+                hold=hold,
+            )
+            k = k + first
+            qs, vs = [q_c], [v_c]
+            if handle is not None:
+                handle.update(int(k))
         for size in sizes:
             state, failed, q_c, v_c = _run(
                 data,
@@ -526,7 +574,7 @@ def simulate(
                 integrator=integrator,
                 steps=size * save_every,
                 save_every=save_every,
-                plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
+                plan=plan if len(sizes) == 1 else route_of(size * save_every),
                 mesh=mesh,
                 hold=hold,
             )
@@ -540,5 +588,16 @@ def simulate(
         if handle is not None:
             handle.close()
     return _finish(
-        data, tuple(qs), tuple(vs), failed, t0, dt, U, static=static, save_every=save_every, batch=batch, hold=hold
+        data,
+        tuple(qs),
+        tuple(vs),
+        failed,
+        t0,
+        dt,
+        U,
+        static=static,
+        save_every=save_every,
+        batch=batch,
+        hold=hold,
+        first=first,
     )

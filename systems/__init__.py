@@ -6,7 +6,9 @@
   all in generalized coordinates (angles);
 - ``cartesian``: the constrained Cartesian twins of the pendulums, with Lagrange multipliers;
 - ``em``: a charged particle in an electromagnetic field, with gauge transformations;
-- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed.
+- ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed;
+- ``control``: systems whose forces take an input ``u`` (the cart-pole), for ``controls=`` and ``jl.state_space``.
+- ``robots``: a 2R arm, a planar quadrotor and a cart-pole built from rigid bodies and joints (``jl.multibody``).
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
 conditions. Physical parameters are data (a new value does not recompile a simulation).
@@ -18,10 +20,12 @@ from collections.abc import Callable
 
 from . import cartesian as cartesian
 from . import central as central
+from . import control as control
 from . import em as em
 from . import free as free
 from . import nonholonomic as nonholonomic
 from . import pendulums as pendulums
+from . import robots as robots
 from .cartesian import double_pendulum_cartesian as double_pendulum_cartesian
 from .cartesian import driven_pendulum_cartesian as driven_pendulum_cartesian
 from .cartesian import plane_pendulum_cartesian as plane_pendulum_cartesian
@@ -29,6 +33,7 @@ from .cartesian import sliding_pendulum_cartesian as sliding_pendulum_cartesian
 from .cartesian import spherical_pendulum_cartesian as spherical_pendulum_cartesian
 from .central import helium as helium
 from .central import planets as planets
+from .control import cart_pole as cart_pole
 from .em import charged_particle as charged_particle
 from .em import gauge_transform as gauge_transform
 from .free import free_particle as free_particle
@@ -43,6 +48,9 @@ from .pendulums import driven_pendulum as driven_pendulum
 from .pendulums import plane_pendulum as plane_pendulum
 from .pendulums import sliding_pendulum as sliding_pendulum
 from .pendulums import spherical_pendulum as spherical_pendulum
+from .robots import cart_pole_multibody as cart_pole_multibody
+from .robots import planar_arm as planar_arm
+from .robots import planar_quadrotor as planar_quadrotor
 
 _CATALOG: dict[str, Callable] = {
     "free_particle": free_particle,
@@ -65,6 +73,10 @@ _CATALOG: dict[str, Callable] = {
     "driven_pendulum_cartesian": driven_pendulum_cartesian,
     "knife_edge": knife_edge,
     "rolling_disk": rolling_disk,
+    "cart_pole": cart_pole,
+    "planar_arm": planar_arm,
+    "planar_quadrotor": planar_quadrotor,
+    "cart_pole_multibody": cart_pole_multibody,
 }
 
 

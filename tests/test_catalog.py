@@ -98,6 +98,14 @@ def sym_damped(p):
     return qs, vs, t, L, None, [-p["b"] * vs[0]]
 
 
+def sym_cart_pole(p):
+    # Cart m_c at x, bob m_p at (x + l sin φ, −l cos φ); no input (u = None): unforced.
+    (x, f), (xd, fd), t = _coords(2)
+    mc, mp, l, g = p["mc"], p["mp"], p["l"], p["g"]
+    T = HALF * mc * xd**2 + HALF * mp * ((xd + l * sp.cos(f) * fd) ** 2 + (l * sp.sin(f) * fd) ** 2)
+    return (x, f), (xd, fd), t, T + mp * g * l * sp.cos(f), None, None
+
+
 def sym_double(p):
     # Seed: T₁ = ½ m₁ l₁² θ̇₁², T₂ = ½ m₂ [l₁² θ̇₁² + l₂² θ̇₂² + 2 l₁ l₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂],
     # V = −m₁ g l₁ cos θ₁ − m₂ g (l₁ cos θ₁ + l₂ cos θ₂).
@@ -211,6 +219,37 @@ def sym_driven_cartesian(p):
 
 
 # Non-default parameters, so that a swapped or ignored parameter would show.
+def sym_planar_arm(p):
+    # Uniform rods in the x–z plane, angles from the horizontal: T = Σ ½ m |v_c|² + ½ (m l²/12) ω², V = Σ m g z_c,
+    # Q = −b q̇.
+    (a, b), (wa, wb), t = _coords(2)
+    m1, m2, l1, l2, g = p["m1"], p["m2"], p["l1"], p["l2"], p["g"]
+    c1 = [l1 / 2 * sp.cos(a), l1 / 2 * sp.sin(a)]
+    c2 = [l1 * sp.cos(a) + l2 / 2 * sp.cos(a + b), l1 * sp.sin(a) + l2 / 2 * sp.sin(a + b)]
+    v1, v2 = _point_velocity(c1, (a, b), (wa, wb), t), _point_velocity(c2, (a, b), (wa, wb), t)
+    T = HALF * m1 * _speed2(v1) + HALF * m1 * l1**2 / 12 * wa**2
+    T += HALF * m2 * _speed2(v2) + HALF * m2 * l2**2 / 12 * (wa + wb) ** 2
+    return (a, b), (wa, wb), t, T - g * (m1 * c1[1] + m2 * c2[1]), None, [-p["b"] * wa, -p["b"] * wb]
+
+
+def sym_planar_quadrotor(p):
+    # L = ½ m (ẋ² + ż²) + ½ J θ̇² − m g z; thrusts f₁, f₂ along the body z axis at ±d.
+    (x, z, th), (vx, vz, w), t = _coords(3)
+    m, J, d, g, f1, f2 = p["m"], p["J"], p["d"], p["g"], p["f1"], p["f2"]
+    L = HALF * m * (vx**2 + vz**2) + HALF * J * w**2 - m * g * z
+    return (x, z, th), (vx, vz, w), t, L, None, [-(f1 + f2) * sp.sin(th), (f1 + f2) * sp.cos(th), d * (f1 - f2)]
+
+
+def sym_cart_pole_multibody(p):
+    # Cart M at x, uniform pole m, l at angle θ from the upright: centre (x + (l/2) sin θ, (l/2) cos θ).
+    (x, th), (vx, w), t = _coords(2)
+    M, m, l, g = p["M"], p["m"], p["l"], p["g"]
+    c = [x + l / 2 * sp.sin(th), l / 2 * sp.cos(th)]
+    v = _point_velocity(c, (x, th), (vx, w), t)
+    L = HALF * M * vx**2 + HALF * m * _speed2(v) + HALF * m * l**2 / 12 * w**2 - m * g * c[1]
+    return (x, th), (vx, w), t, L, None, [p["F"], 0]
+
+
 CASES = {
     "free_particle": (sym_free, {"m": 1.3}, {"potential": _jax_V}),
     "free_particle_cylindrical": (sym_cylindrical, {"m": 0.8}, {"potential": _jax_V}),
@@ -222,6 +261,7 @@ CASES = {
     ),
     "helium": (sym_helium, {"m": 1.1, "q": -0.9, "Q": 2.2}, {}),
     "plane_pendulum": (sym_plane, {"m": 1.3, "l": 0.7, "g": 9.5}, {}),
+    "cart_pole": (sym_cart_pole, {"mc": 1.3, "mp": 0.4, "l": 0.7, "g": 9.6}, {}),
     "damped_pendulum": (sym_damped, {"m": 1.3, "l": 0.7, "g": 9.5, "b": 0.4}, {}),
     "double_pendulum": (sym_double, {"m1": 1.3, "m2": 0.6, "l1": 1.1, "l2": 0.7, "g": 9.7}, {}),
     "sliding_pendulum": (sym_sliding, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
@@ -233,6 +273,9 @@ CASES = {
     "spherical_pendulum_cartesian": (sym_spherical_cartesian, {"m": 1.2, "l": 0.9, "g": 9.7}, {}),
     "double_pendulum_cartesian": (sym_double_cartesian, {"m1": 1.3, "m2": 0.6, "l1": 1.1, "l2": 0.7, "g": 9.7}, {}),
     "sliding_pendulum_cartesian": (sym_sliding_cartesian, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
+    "planar_arm": (sym_planar_arm, {"m1": 1.2, "m2": 0.7, "l1": 0.9, "l2": 0.6, "g": 9.7, "b": 0.2}, {}),
+    "planar_quadrotor": (sym_planar_quadrotor, {"m": 0.6, "J": 0.02, "d": 0.25, "g": 9.8, "f1": 3.1, "f2": 2.6}, {}),
+    "cart_pole_multibody": (sym_cart_pole_multibody, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
     "driven_pendulum_cartesian": (
         sym_driven_cartesian,
         {"m1": 1.4, "m2": 0.7, "l": 0.9, "g": 9.6, "A": 0.3, "omega": 4.0},
@@ -388,6 +431,7 @@ GRID = {"dt": 1e-3, "steps": 300, "save_every": 30}
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_simulate_runs_with_both_methods(defaults, name):
     # Both integrators run from the defaults, keep constrained motion on C = 0, and agree with each other (explicit
     # RK4 against the implicit variational midpoint scheme) to the latter's O(dt²) accuracy.

@@ -1,6 +1,12 @@
 """The second fuzzing pass (issue 20): each case as the fuzzer wrote it, now a clear ValueError or the correct
 result. Grouped by module; compiled functions are shared and step counts tiny."""
 
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -187,3 +193,127 @@ def test_neural_network_of_another_n_is_named():
         assert jnp.shape(model(jnp.ones(2), jnp.ones(2), 0.0)) == ()
         with pytest.raises(ValueError, match=f"{name}: the network takes inputs of size .*another number of coord"):
             model(jnp.ones(3), jnp.ones(3), 0.0)
+
+
+def test_project_on_an_unreachable_surface_without_numpy_warnings():
+    # C = q₀² + 1 has no real zero: Newton diverges to NaN; the refusal came with NumPy's "All-NaN axis" warning
+    import warnings
+
+    C = lambda q, t: jnp.array([q[0] ** 2 + 1.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ValueError, match="project: the constraint surface was not reached.*not finite"):
+            jl.project(oscillator, C, jnp.array([1.0, 0.0]), jnp.zeros(2))
+
+
+# --- the command line ---------------------------------------------------------------------------------------------
+
+
+def cli(capsys, *argv):
+    from jaxlagrange.cli import main
+
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        # the noise for 10¹² initial states was drawn before any size check: a 16-line _ArrayMemoryError traceback
+        (["run", "plane_pendulum", "--batch", "1000000000000", "--steps", "10"], "the output would take .* TB"),
+        (["run", "plane_pendulum", "--batch", "2", "--seed", "-1", "--steps", "10"], "argument --seed: must be"),
+        (["sweep", "planets", "--param", "masses=1,2", "--steps", "10"], "cannot sweep masses: it is a tuple"),
+        (["run", "plane_pendulum", "--steps", "10", "--out", "/proc/x.npz"], "argument --out: cannot write"),
+    ],
+    ids=["batch", "seed", "tuple", "proc"],
+)
+def test_cli_refuses_before_the_run(capsys, argv, match):
+    rc, out, err = cli(capsys, *argv)
+    assert rc == 2 and out == "" and len(err.strip().splitlines()) == 1, err
+    assert re.search(match, err), err
+    if argv[0] == "run" and "--batch" in argv and "1000000000000" in argv:
+        # the CLI has --save-every, not the library's max_output_bytes
+        assert "max_output_bytes" not in err and "--save-every" in err
+
+
+def test_cli_output_size_refusal_names_cli_options(capsys):
+    # 10⁵ trajectories × 10⁸ saved states: refused by the library inside the run; the message named max_output_bytes
+    rc, _, err = cli(capsys, "run", "plane_pendulum", "--batch", "100000", "--steps", "100000000", "--save-every", "1")
+    assert rc == 2 and "max_output_bytes" not in err and "--save-every" in err, err
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_cli_stdout_on_a_full_device_still_writes_the_file(tmp_path):
+    # `> /dev/full` made the first print raise OSError (ENOSPC): a traceback, and f.npz never written
+    out = tmp_path / "f.npz"
+    with open("/dev/full", "w") as full:
+        run = subprocess.run(
+            [sys.executable, "-m", "jaxlagrange", "run", "plane_pendulum", "--steps", "10", "--out", str(out)],
+            stdout=full, stderr=subprocess.PIPE, text=True, timeout=120, cwd=Path(__file__).resolve().parents[1],
+        )  # fmt: skip
+    assert run.returncode == 0 and "Traceback" not in run.stderr, run.stderr
+    assert "cannot write to stdout" in run.stderr
+    assert jl.load_trajectory(out)[0].q.shape == (11, 1)
+
+
+# --- simulate and its checks --------------------------------------------------------------------------------------
+
+
+def run_oscillator(**kw):
+    kw = {"dt": 0.1, "steps": 2, **kw}
+    return jl.simulate(oscillator, jnp.ones(2), jnp.zeros(2), **kw)
+
+
+@pytest.mark.parametrize("t0", ["abc", None, 1j], ids=["str", "None", "complex"])
+def test_t0_of_the_wrong_type_names_t0(t0):
+    # a NumPy TypeError that did not name t0
+    with pytest.raises(ValueError, match="t0 must be a finite real scalar"):
+        run_oscillator(t0=t0)
+
+
+def test_t0_too_large_for_dt_is_refused():
+    # 1e20 + 0.1 == 1e20 in float64: the time never advanced, and a time-dependent L would see one instant
+    with pytest.raises(ValueError, match="t0 = 1e\\+20 is too large for dt = 0.1"):
+        run_oscillator(t0=1e20)
+    assert bool(run_oscillator(t0=1e6).ok)  # spacing 1e-10 ≪ dt: fine
+
+
+@pytest.mark.parametrize("limit", [-1, "x"])
+def test_max_output_bytes_is_checked(limit):
+    with pytest.raises(ValueError, match="max_output_bytes must be a positive number"):
+        run_oscillator(max_output_bytes=limit)
+
+
+def test_steps_beyond_the_int32_counter_are_refused():
+    # the loop counts steps in int32: t = t0 + k dt wrapped after 2³¹ steps
+    with pytest.raises(ValueError, match="steps = 2147483648 is more than"):
+        run_oscillator(steps=2**31, save_every=2**31)  # (refused before any step runs)
+
+
+def test_raise_if_failed_on_a_hand_made_trajectory():
+    # failed_at out of range gave an IndexError
+    tr = run_oscillator()
+    for at in (7, -1):
+        with pytest.raises(ValueError, match="raise_if_failed: failed_at must have the batch shape"):
+            jl.raise_if_failed(tr._replace(ok=jnp.array(False), failed_at=jnp.array(at)))
+
+
+def test_variational_failure_says_the_state_was_finite():
+    # a stiff quartic well at dt = 0.1: the first implicit step does not converge while the state is still finite;
+    # the report said only "failed"
+    L = lambda q, v, t: 0.5 * v @ v - 0.25e4 * jnp.sum(q**4)
+    tr = jl.simulate(L, jnp.array([1.0]), jnp.array([0.0]), dt=0.1, steps=3, method="variational")
+    assert not bool(tr.ok) and int(tr.failed_at) == 1 and np.all(np.isfinite(np.asarray(tr.q[1])))
+    with pytest.raises(jl.SimulationError, match="saved index 1; the state was still finite"):
+        jl.raise_if_failed(tr)
+
+
+def test_variational_flag_does_not_depend_on_an_unrelated_coordinate():
+    # a free coordinate x beside a stiff quartic y (L = ½|q̇|² − 25 y⁴, dt = 0.1): y's Newton iteration diverges
+    # whatever x is; the convergence test was relative to max|q|, so x = 10⁶ hid it
+    L = lambda q, v, t: 0.5 * v @ v - 25.0 * q[1] ** 4
+    q0 = jnp.array([[0.0, 1.0], [1e6, 1.0]])
+    tr = jl.simulate(L, q0, jnp.zeros_like(q0), dt=0.1, steps=3, method="variational")
+    np.testing.assert_array_equal(np.asarray(tr.ok), [False, False])
+    np.testing.assert_array_equal(np.asarray(tr.failed_at), [1, 1])
