@@ -111,7 +111,8 @@ def jaxpr_size(jaxpr) -> int:
     """Scalar operations of a jaxpr: the entries of every equation's outputs, calls included."""
     k = 0
     for eqn in jaxpr.eqns:
-        sub = eqn.params.get("jaxpr")
+        # a custom_jvp/custom_vjp call keeps its body under "call_jaxpr": count it too
+        sub = eqn.params.get("jaxpr", eqn.params.get("call_jaxpr"))
         if isinstance(sub, jax.extend.core.ClosedJaxpr):
             k += jaxpr_size(sub.jaxpr)
             continue
@@ -124,7 +125,7 @@ def _primitives(jaxpr) -> set:
     out = set()
     for eqn in jaxpr.eqns:
         out.add(eqn.primitive.name)
-        sub = eqn.params.get("jaxpr")
+        sub = eqn.params.get("jaxpr", eqn.params.get("call_jaxpr"))
         if isinstance(sub, jax.extend.core.ClosedJaxpr):
             out |= _primitives(sub.jaxpr)
     return out

@@ -86,14 +86,17 @@ def test_regressor_gives_rnea_and_pinocchios_base_parameter_count(robots, key):
     robot = robots[key]
     Y = jax.jit(jax.vmap(mb.regressor(robot)))
     theta = mb.inertial_vector(robot)
-    Ys = Y(REF[f"{key}/q"], REF[f"{key}/v"], REF[f"{key}/a"])
-    assert Ys.shape[1:] == (robot.n, 10 * len(robot.inertials))
-    tau = REF[f"{key}/rnea"]
-    np.testing.assert_allclose(Ys @ theta, tau, rtol=0, atol=1e-10 * np.abs(tau).max())
     rng = np.random.default_rng(3)
     n = robot.n
-    stack = np.concatenate(Y(rng.uniform(-np.pi, np.pi, (40, n)), rng.normal(size=(40, n)), rng.normal(size=(40, n))))
-    s = np.linalg.svd(stack, compute_uv=False)
+    # the reference states and 40 random ones in one batch (one compile)
+    qs = np.concatenate([REF[f"{key}/q"], rng.uniform(-np.pi, np.pi, (40, n))])
+    vs = np.concatenate([REF[f"{key}/v"], rng.normal(size=(40, n))])
+    accs = np.concatenate([REF[f"{key}/a"], rng.normal(size=(40, n))])
+    Ys = np.asarray(Y(qs, vs, accs))
+    assert Ys.shape[1:] == (robot.n, 10 * len(robot.inertials))
+    tau = REF[f"{key}/rnea"]
+    np.testing.assert_allclose(Ys[: len(tau)] @ theta, tau, rtol=0, atol=1e-10 * np.abs(tau).max())
+    s = np.linalg.svd(np.concatenate(Ys[len(tau) :]), compute_uv=False)
     assert int(np.sum(s > 1e-9 * s[0])) == int(REF[f"{key}/rank"])
 
 
@@ -371,3 +374,28 @@ def test_free_body_tumble_keeps_momenta_over_a_simulation():
     np.testing.assert_allclose(H, np.broadcast_to(H[0], H.shape), atol=1e-8 * np.abs(H[0]).max())
     np.testing.assert_allclose(np.linalg.norm(traj.q[:, 3:], axis=1), 1.0, atol=1e-12)
     assert np.ptp(traj.q[:, 3:]) > 0.5  # it turned
+
+
+def test_forward_mode_derivative_rule_agrees_with_plain_autodiff(robots):
+    # The Lagrangian's custom derivative rule (forward tangents, for XLA:CPU's sake) against plain reverse-mode
+    # autodiff of the same function Tree.lagrangian: ∂L/∂q, ∂L/∂q̇, ∂L/∂θ, ∂L/∂g and M = ∂²L/∂q̇².
+    robot = robots["double_pendulum_floating"]
+    model, tree = robot.model, robot.tree
+    theta = tuple(model.inertials[tree.links[i]] for i in tree.bodies)
+    rng = np.random.default_rng(11)
+    q, v = jnp.asarray(rng.normal(size=robot.n)), jnp.asarray(rng.normal(size=robot.n))
+
+    def with_rule(th, g, q, v):
+        return model.__class__(tree, {tree.links[i]: x for i, x in zip(tree.bodies, th)}, g)(q, v, 0.0)
+
+    def plain(th, g, q, v):
+        return tree.lagrangian(th, g, q, v)
+
+    for argnums in range(4):
+        a = jax.jit(jax.grad(with_rule, argnums))(theta, model.gravity, q, v)
+        b = jax.jit(jax.grad(plain, argnums))(theta, model.gravity, q, v)
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    M1 = jax.jit(jax.hessian(with_rule, 3))(theta, model.gravity, q, v)
+    M2 = jax.jit(jax.hessian(plain, 3))(theta, model.gravity, q, v)
+    np.testing.assert_allclose(M1, M2, rtol=1e-12, atol=1e-12)

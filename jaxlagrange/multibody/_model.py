@@ -32,6 +32,7 @@ parameters, gravity and damping are data (pytree leaves): a new value never reco
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -211,12 +212,12 @@ class Tree:
             out.append([sadd(smul(0.5, vdot(v, v)), phi), *b, *rot])
         return out
 
-    def lagrangian(self, inertials, gravity, q, qdot):
-        """``L = Σ_i θ_i·φ_i(q, q̇)`` (``features``)."""
+    def lagrangian(self, theta, gravity, q, qdot):
+        """``L = Σ_i θ_i·φ_i(q, q̇)`` (``features``), ``theta`` the links' parameters in ``bodies`` order."""
         dtype = jnp.result_type(q)
         L = 0.0
-        for i, phi in zip(self.bodies, self.features(gravity, q, qdot)):
-            th = jnp.asarray(inertials[self.links[i]], dtype=dtype)
+        for th, phi in zip(theta, self.features(gravity, q, qdot)):
+            th = jnp.asarray(th, dtype=dtype)
             L = sadd(L, ssum(smul(th[j], f) for j, f in enumerate(phi)))
         return jnp.asarray(L, dtype=dtype)
 
@@ -251,6 +252,42 @@ def _quaternion_entries(quat, rate):
     return R, omega
 
 
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _lagrangian(tree: Tree, theta: tuple, gravity, q, qdot):
+    """``L(q, q̇) = Σ θ_i·φ_i``, with its derivatives taken in forward mode (the rule below).
+
+    Why: reverse mode through this straight line of scalar operations is very slow on XLA:CPU (the transposed
+    program's pads and slices are fused into one loop that recomputes shared values: for the xArm 7 batched,
+    ``jacfwd(grad L)`` cost 1400× forward-over-forward). The rule hands the engine's ``grad`` the gradient
+    ``(∂L/∂q, ∂L/∂q̇)`` computed by forward tangents, so its transpose is a dot product, and every higher derivative
+    is forward over forward. The function is the same; only the order of its derivatives changes
+    (tests/test_multibody.py checks them against plain autodiff of ``Tree.lagrangian``).
+    """
+    return tree.lagrangian(theta, gravity, q, qdot)
+
+
+@functools.partial(_lagrangian.defjvp, symbolic_zeros=True)
+def _lagrangian_jvp(tree, primals, tangents):
+    theta, gravity, q, qdot = primals
+    dtheta, dgravity, dq, dqdot = tangents
+    value = tree.lagrangian(theta, gravity, q, qdot)
+    out = jnp.zeros_like(value)
+    zero = jax.custom_derivatives.SymbolicZero
+    if not isinstance(dq, zero):
+        out = out + jax.jacfwd(lambda q_: tree.lagrangian(theta, gravity, q_, qdot))(q) @ dq
+    if not isinstance(dqdot, zero):
+        out = out + jax.jacfwd(lambda v_: tree.lagrangian(theta, gravity, q, v_))(qdot) @ dqdot
+    if any(not isinstance(d, zero) for d in dtheta):
+        # L is linear in θ: ∂L/∂θ_i = φ_i
+        phi = tree.features(gravity, q, qdot)
+        for f, d in zip(phi, dtheta):
+            if not isinstance(d, zero):
+                out = out + jnp.stack([jnp.asarray(x, value.dtype) for x in f]) @ d
+    if not isinstance(dgravity, zero):
+        out = out + jax.jacfwd(lambda g_: tree.lagrangian(theta, g_, q, qdot))(gravity) @ dgravity
+    return value, out
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Model:
@@ -265,7 +302,8 @@ class Model:
     gravity: Any
 
     def __call__(self, q, qdot, t):
-        return self.tree.lagrangian(self.inertials, self.gravity, q, qdot)
+        theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
+        return _lagrangian(self.tree, theta, self.gravity, q, qdot)
 
     def frames(self, q) -> list:
         """``[(R_i, p_i)]`` of every link, in ``tree.links`` order."""
