@@ -8,7 +8,7 @@ pivots, whose compile time does not grow with ``n``; the LU solves are unrolled 
 ``ldl_solve_entries`` works on scalar entries for the engine's fused small-``n`` hot path.
 
 ``solve``/``solve_entries`` pick the factorization named by a problem's ``solver``: ``"cholesky"`` (symmetric
-positive definite; on entries a square-root-free ``LDLᵀ``, which also solves a negative definite matrix),
+positive definite; on entries a square-root-free ``LDLᵀ``, NaN at a pivot ≤ 0 as on arrays),
 ``"lu"`` (partial pivoting, any invertible matrix) and ``"pinv"`` (least squares by the pseudo-inverse, as the
 Lagrangian Neural Networks formula does; that one uses LAPACK's eigendecomposition, see its note).
 """
@@ -45,7 +45,9 @@ def ldl_solve_entries(A, rhs):
         for k in range(j):
             s = s - W[k] * U[j][k]
         D[j] = s
-        R[j] = 1 / s
+        # a pivot ≤ 0 (M no longer positive definite) gives NaN, as ``spd_solve``'s does on the array route: the
+        # failure flag must not depend on the route (this one would solve on through an indefinite M)
+        R[j] = jnp.where(s > 0, 1 / s, jnp.nan)
         for i in range(j + 1, n):
             s = A[i][j]
             for k in range(j):

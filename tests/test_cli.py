@@ -597,7 +597,9 @@ def test_diverged_trajectories_are_reported_and_the_status_is_3(capsys, tmp_path
     predicted = np.log(np.finfo(np.float64).max / (1000.0 * amplitude)) / np.log(R)
     first = int(np.floor(predicted.min()))
     t_first = _number(r"first failure at t = ([0-9.e+-]+)", out)
-    assert abs(t_first / 0.1 - first) <= 2, (t_first, first)
+    # the first step already grows each state |R| ≈ 4·10⁶-fold: flagged as a runaway step (rk4._GROWTH) at t = dt,
+    # long before the overflow
+    assert first > 10 and t_first == pytest.approx(0.1), (t_first, first)
     # what was computed before the failure is kept: finite states up to there
     assert np.all(np.isfinite(traj.q[1:, : first - 2]))
 

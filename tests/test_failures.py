@@ -26,7 +26,9 @@ def test_stiff_batch_flags_exactly_the_diverged_elements():
     np.testing.assert_array_equal(np.asarray(tr.ok), finite)
     for i in (1, 2, 3):
         bad = ~np.isfinite(np.asarray(tr.q[i, :, 0])) | ~np.isfinite(np.asarray(tr.qdot[i, :, 0]))
-        assert tr.failed_at[i] == np.flatnonzero(bad)[0]  # the first saved non-finite state
+        # RK4's amplification at ω dt = 100 is ≈ (ω dt)⁴/24 = 4·10⁶ per step: the first step is flagged as a
+        # runaway, long before the state overflows
+        assert tr.failed_at[i] == 1 < np.flatnonzero(bad)[0]
     assert tr.failed_at[0] == -1
     first = min(float(tr.t[int(tr.failed_at[i])]) for i in (1, 2, 3))
     with pytest.raises(jl.SimulationError, match=rf"3 of 4 trajectories failed.*the first by t = {first:.6g}:"):

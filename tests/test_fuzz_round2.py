@@ -317,3 +317,45 @@ def test_variational_flag_does_not_depend_on_an_unrelated_coordinate():
     tr = jl.simulate(L, q0, jnp.zeros_like(q0), dt=0.1, steps=3, method="variational")
     np.testing.assert_array_equal(np.asarray(tr.ok), [False, False])
     np.testing.assert_array_equal(np.asarray(tr.failed_at), [1, 1])
+
+
+# --- RK4: runaway steps and a route-independent failure flag ------------------------------------------------------
+
+
+def test_rk4_blow_up_is_flagged_before_it_overflows():
+    # L = ½q̇² − ½·10⁶q², dt = 0.1: ω dt = 100, RK4's amplification |R(100i)| ≈ 100⁴/24 = 4.2·10⁶ per step. This
+    # gave ok=True with q = 1.4e66 after 10 steps; the first step is now flagged, its state still finite
+    tr = jl.simulate(lambda q, v, t: 0.5 * v @ v - 0.5e6 * q @ q, jnp.ones(1), jnp.zeros(1), dt=0.1, steps=10)
+    assert not bool(tr.ok) and int(tr.failed_at) == 1
+    assert np.all(np.isfinite(np.asarray(tr.q)))
+    z = 100j
+    np.testing.assert_allclose(tr.q[1, 0], (1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24).real, rtol=1e-12)
+
+
+def test_no_runaway_false_alarms_on_driven_damped_and_unstable_motion():
+    # a force switched on from exact rest (Q = sin 3t: zero state, zero force at t = 0), a damped oscillator, an
+    # inverted pendulum growing as e^{t} (λ dt = 0.1) and a time-dependent stiffness: none is a runaway
+    cases = [
+        (lambda q, v, t: 0.5 * v @ v - 0.5 * q @ q + q[0] * jnp.sin(3.0 * t), None),
+        (oscillator, jl.rayleigh(lambda q, v, t: 0.5 * 0.8 * v @ v)),
+        (lambda q, v, t: 0.5 * v @ v + 0.5 * q @ q, None),
+        (lambda q, v, t: 0.5 * v @ v - 0.5 * (2 + jnp.cos(t)) * q @ q, None),
+    ]
+    for L, Q in cases:
+        q0 = jnp.array([[0.0], [1e-3], [1.0]])
+        tr = jl.simulate(L, q0, jnp.zeros_like(q0), dt=0.1, steps=60, forces=Q, save_every=60)
+        assert np.all(np.asarray(tr.ok)), L
+
+
+def test_failure_flag_does_not_depend_on_the_route():
+    # L = ½(1 − q²)q̇² from q = 0, q̇ = 0.5: the energy ½(1 − q²)q̇² = 1/8 gives θ/2 + sin 2θ/4 = t/2 for
+    # q = sin θ, so q reaches 1, where M = 1 − q² stops being positive definite, at t = π/2: the step ending at
+    # saved index 158 (dt = 0.01). The scalar-entry route's LDLᵀ solved on through M < 0 and flagged at 209; the
+    # array route (the same physics with 7 extra free coordinates) at 158
+    dt, expected = 0.01, int(np.ceil(np.pi / 2 / 0.01))
+    L1 = lambda q, v, t: 0.5 * (1 - q[0] ** 2) * v[0] ** 2
+    L8 = lambda q, v, t: 0.5 * (1 - q[0] ** 2) * v[0] ** 2 + 0.5 * v[1:] @ v[1:]
+    one = jl.simulate(L1, jnp.zeros(1), jnp.array([0.5]), dt=dt, steps=200)
+    eight = jl.simulate(L8, jnp.zeros(8), jnp.array([0.5] + [0.0] * 7), dt=dt, steps=200)
+    assert int(one.failed_at) == int(eight.failed_at) == expected
+    np.testing.assert_allclose(one.q[: expected - 1, 0], eight.q[: expected - 1, 0], rtol=1e-12)
