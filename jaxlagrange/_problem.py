@@ -11,9 +11,10 @@ The problem also carries the two choices of how its equations ``M q̈ = f (+ J�
   partial pivoting), ``"pinv"`` (least squares, as in Lagrangian Neural Networks);
 - ``route``: ``"entries"`` (the Euler–Lagrange terms built scalar entry by scalar entry, ``_entries.py``: one fused
   loop at run time, for small programs) or ``"arrays"`` (``_dynamics.py``: compile time grows slowly with ``n``).
-  It is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
+  ``simulate`` takes it from the route table (``_route.decide``, which also looks at the batch and the transform);
+  elsewhere it is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
 
-and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` on its fast struct-of-arrays loop)
+and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` from the route table)
 makes every evaluation of ``q̈`` its own compiled unit (see ``_motion._staged``).
 
 Inputs (``simulate(..., controls=U)``): the forces then take the input, ``Q(q, q̇, t, u)``. The input is a property
@@ -66,7 +67,7 @@ class Problem:
         stays on only where it can pay: on the entry route, for a Lagrangian that calls ``sin`` or ``cos``."""
         if self.route != "auto":
             return self
-        size, trig = program_facts(self, q, qdot, t)
+        size, trig, _ = program_facts(self, q, qdot, t)
         route = "entries" if entries_fit(q.shape[-1], size) else "arrays"
         return dataclasses.replace(self, route=route, fast_math=self.fast_math and route == "entries" and trig)
 
@@ -184,15 +185,16 @@ def _primitives(jaxpr) -> set:
     return out
 
 
-def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool]:
-    """``(size, trig)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None`` when ``n``
-    is too large for the entry route, untraced), and whether ``L`` or the forces call ``sin`` or ``cos``; what
-    ``_route`` decides from."""
+def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]:
+    """``(size, trig, lookup)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None``
+    when ``n`` is too large for the entry route, untraced), whether ``L`` or the forces call ``sin`` or ``cos``,
+    and whether they index an array by a traced value (``gather``, ``dynamic_slice``); what ``_route`` decides
+    from."""
     if not fits_entries_size(q.shape[-1]):
-        return None, False
+        return None, False, False
     t = as_time(t, q)
     jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
     prims = _primitives(jaxpr)
     if problem.forces is not None:
         prims |= _primitives(jax.make_jaxpr(problem.forces)(q, qdot, t).jaxpr)
-    return jaxpr_size(jaxpr), bool(prims & {"sin", "cos"})
+    return jaxpr_size(jaxpr), bool(prims & {"sin", "cos"}), bool(prims & {"gather", "dynamic_slice"})

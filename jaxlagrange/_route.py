@@ -9,15 +9,20 @@ XLA:CPU, float64:
 choice                            rule (and why)
 ================================  ==================================================================================
 ``route``: ``"entries"`` or       ``"entries"`` (``_entries``: scalar entries, one fused loop) when ``n ≤ 6`` and the
-``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, and the
-                                  run is not differentiated in reverse mode; else ``"arrays"``. Under ``grad`` the
-                                  transposed scalar program is large: the double pendulum's swing-up gradient ran
-                                  20.6 ms on entries against 3.2 ms on arrays (one trajectory, 300 steps).
+``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, except
+                                  in reverse mode for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or
+                                  forces look up an array by a traced index (``lookup``); else ``"arrays"``. The
+                                  transposed lookup is slow on entries: the swing-up gradient (one trajectory, a
+                                  torque looked up by ``t`` in 50 knots, 300 steps) ran 20.6 ms on entries against
+                                  3.2 ms on arrays, while without a lookup entries win (a smooth torque, 1000
+                                  steps: 18.8 against 32 ms, compile 3.2 against 5.9 s; ``controls=``: 6.3 against
+                                  17.8 ms). From 64 trajectories on, entries with the polynomials (at 4096 4× faster
+                                  than arrays under ``grad``).
 ``fast_math`` (``None``)          on when the backend is a CPU, the dtype has the polynomial path, ``L`` or the
-                                  forces call ``sin``/``cos``, the route is ``"entries"``, the run is neither under
-                                  an outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths)
-                                  nor in reverse mode, and the batch has at least ``_FAST_MIN_BATCH`` trajectories:
-                                  below, the per-step redo ``cond`` and the staged ``cond`` s cost more than the
+                                  forces call ``sin``/``cos``, the route is ``"entries"``, the run is not under an
+                                  outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths),
+                                  and the batch has at least ``_FAST_MIN_BATCH`` trajectories per device: below,
+                                  the per-step redo ``cond`` and the staged ``cond`` s cost more than the
                                   polynomials save (one trajectory, 300 steps: 11.4 against 0.4 ms).
 ``columns`` and ``staged``        with ``fast_math`` on a method that works entrywise: the batch is carried as one
                                   ``(B,)`` array per coordinate and each evaluation of ``q̈`` is its own compiled unit
@@ -59,7 +64,8 @@ class Workload:
     """What the route depends on: ``batch`` trajectories (per device) of ``steps`` steps, saved every
     ``save_every``; ``n`` coordinates; ``state_bytes`` of one trajectory's carried state; ``size``: the scalar
     operations of ``L`` (``None``: not traced, as for ``n > _ENTRIES_MAX``); ``trig``: ``L`` or the forces call
-    ``sin``/``cos``; ``fast_dtype``: the state's dtype has the polynomial path on this backend (a CPU);
+    ``sin``/``cos``; ``lookup``: they index an array by a traced value (``gather``, ``dynamic_slice``: a table looked
+    up by ``t``); ``fast_dtype``: the state's dtype has the polynomial path on this backend (a CPU);
     ``reverse``: traced under ``grad``/``vjp``; ``batched``: traced under an outer ``vmap``; ``entrywise``: the
     method can carry a batch as one array per coordinate."""
 
@@ -70,6 +76,7 @@ class Workload:
     state_bytes: int
     size: int | None = None
     trig: bool = False
+    lookup: bool = False
     fast_dtype: bool = True
     reverse: bool = False
     batched: bool = False
@@ -107,9 +114,10 @@ def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route
     table decides), ``route`` forces ``"entries"`` or ``"arrays"`` (benchmarks and tests)."""
     if route is None:
         # asked for, the polynomials bring their route along (they exist on the entry route only)
-        route = "entries" if entries_fit(w.n, w.size) and (not w.reverse or fast_math is True) else "arrays"
+        one = w.reverse and w.lookup and w.batch < _FAST_MIN_BATCH and fast_math is not True
+        route = "entries" if entries_fit(w.n, w.size) and not one else "arrays"
     if fast_math is None:
-        fast_math = w.fast_dtype and not w.batched and not w.reverse and w.batch >= _FAST_MIN_BATCH
+        fast_math = w.fast_dtype and not w.batched and w.batch >= _FAST_MIN_BATCH
     fast_math = bool(fast_math) and route == "entries" and w.trig
     columns = fast_math and w.entrywise
     block, chunk, remat = _checkpoint_plan(w, checkpoint)

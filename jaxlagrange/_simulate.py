@@ -400,11 +400,15 @@ def simulate(
       save_every: keep every ``save_every``-th state (must divide ``steps``, except with ``save_from``).
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
         (any invertible ``M``), ``"pinv"`` (least squares).
-      checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
-        (``jax.grad``, ``jax.vjp``) keeps one state per segment plus the saved outputs, recomputing one segment at
-        a time on the way back: peak memory grows like ``√steps`` instead of ``steps``, for one extra forward pass.
-        ``None`` (default): ``c = √steps`` when ``steps ≥ 256``, else no checkpointing. ``True``: ``c = √steps``.
-        An int: ``c`` itself. ``False``: keep every step (fastest reverse pass, memory ∝ steps).
+      checkpoint: reverse-mode (``jax.grad``, ``jax.vjp``) memory against time. ``None`` (default): each step is
+        recomputed next to its transpose instead of storing its intermediates, and while the carried states of the
+        whole run fit in 4 MB (one double pendulum: 1.3·10⁵ steps) one state per step is kept; beyond, the run is
+        cut into segments of ``√steps`` steps and one state per segment is kept, recomputing one segment at a time
+        (peak memory ``∝ √steps`` beyond the saved outputs, for one extra forward pass). ``True``: those segments
+        always; an int ``c``: segments of ``c`` steps. ``False``: store every step's intermediates (memory
+        ``∝ steps``). Measured (``benchmarks/workloads.py``): the default is the fastest or within noise of it on
+        every gradient row; ``False`` is 2–7× slower on XLA:CPU, where storing a step's many small intermediates
+        costs more than recomputing them, and ``True`` costs one more forward pass.
       check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running. Values that
         are traced (under ``jit``/``grad``/``vmap``, or closed over by ``L``) are skipped, never an error.
       progress: ``None``/``False`` (default), ``True`` for a tqdm bar, or a meter (``jl.TqdmProgressMeter(...)``):
@@ -415,12 +419,15 @@ def simulate(
         at least 16 trajectories per device (on a CPU, ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
         before any computation gives one device per core); ``False``: one device; a list of devices: those.
         The per-trajectory results do not depend on the split.
-      fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
-        polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
-        float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU, also under
-        ``jit``, ``grad`` and ``jvp``, but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass
-        ``True`` to have it there); ``False``: off.
+      fast_math: evaluate the ``sin``/``cos`` of ``L`` and the forces (on the scalar-entry route, small systems) by
+        plain-``jnp`` polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper
+        than XLA:CPU's float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone
+        exactly for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU for
+        batches of at least 16 trajectories per device, also under ``jit``, ``grad`` and ``jvp``; off for smaller
+        batches (there the per-step redo and staging cost more than the polynomials save, and a gradient takes the
+        array route) and under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``). ``True``: on
+        wherever the scalar-entry route can take ``L`` (under ``grad`` too); ``False``: off. The whole decision is
+        the table in ``jaxlagrange/_route.py``.
       controls: a piecewise-constant input ``U``, shape ``(K, k)`` (``K`` knots of ``k`` inputs, shared by the
         batch) or ``(..., K, k)`` (batch axes, broadcast against those of ``q0``). ``steps`` must be a multiple of
         ``K``: knot ``j`` is held over the whole steps ``j·steps/K … (j+1)·steps/K − 1``, so every stage of an RK4
@@ -485,7 +492,7 @@ def simulate(
     traced = is_tracer(qf, vf, t0, dt, U)
     batched = is_batched(qf, vf, t0, dt, problem, U)
     mesh = _batch_mesh(B, devices, traced)
-    size, trig = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
     workload = functools.partial(
         _route.Workload,
         batch=-(-B // (1 if mesh is None else mesh.size)),
@@ -493,6 +500,7 @@ def simulate(
         state_bytes=2 * n * jnp.dtype(dtype).itemsize,
         size=size,
         trig=trig,
+        lookup=lookup,
         fast_dtype=has_fast_path(dtype) and jax.default_backend() == "cpu",
         reverse=is_reverse(qf, vf, t0, dt, problem, U),
         batched=batched,

@@ -33,9 +33,14 @@ def test_no_polynomials_without_trig_or_under_vmap():
     assert not decide(Workload(batch=4096, steps=10, save_every=1, batched=True, **DP)).fast_math
 
 
-def test_reverse_mode_takes_arrays_and_recomputes_each_step_in_one_flat_scan():
+def test_one_trajectory_under_grad_recomputes_each_step_in_one_flat_scan_on_arrays_for_a_lookup():
     r = decide(Workload(batch=1, steps=300, save_every=1, reverse=True, **DP))
+    assert (r.route, r.fast_math, r.block, r.chunk, r.remat) == ("entries", False, None, None, True)
+    r = decide(Workload(batch=1, steps=300, save_every=1, reverse=True, lookup=True, **DP))
     assert (r.route, r.fast_math, r.block, r.chunk, r.remat) == ("arrays", False, None, None, True)
+    # a large batch keeps the entry route and the polynomials under grad (4× faster than arrays at 4096)
+    r = decide(Workload(batch=4096, steps=1000, save_every=1000, reverse=True, **DP))
+    assert (r.route, r.fast_math, r.columns) == ("entries", True, True)
     # asking for the polynomials brings the entry route along
     r = decide(Workload(batch=4096, steps=300, save_every=1, reverse=True, **DP), fast_math=True)
     assert (r.route, r.fast_math) == ("entries", True)
