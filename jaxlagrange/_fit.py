@@ -97,6 +97,12 @@ class Parametrization(NamedTuple):
 def parametrization(params0, positive, dtype) -> Parametrization:
     """Flatten ``params0`` (cast to ``dtype``) and mark the leaves fitted in log space (``positive``: a bool or a
     pytree prefix of bools); those must start positive."""
+    for path, x in jax.tree_util.tree_flatten_with_path(params0)[0]:
+        kind = np.asarray(x).dtype.kind if not isinstance(x, jax.Array) else np.dtype(x.dtype).kind
+        if kind not in "biuf" or isinstance(x, bool):
+            raise ValueError(
+                f"params0{jax.tree_util.keystr(path)} must be real numbers (floats) to be fitted, got {x!r}"
+            )
     params0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), params0)
     if not jax.tree_util.tree_leaves(params0):
         raise ValueError("params0 has no array leaves to fit")
@@ -321,9 +327,8 @@ def _solve(optimizer, name, R, par, sh, tol, *, steps, every, learning_rate, pro
         )  # fmt: skip
     transform = {"lbfgs": default_optimizer, "adam": lambda: adam_optimizer(steps, learning_rate)}.get(name)
     transform = optimizer if transform is None else transform()
-    chunk = min(steps, every) if watch else steps
     hook = report if watch else None
-    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, chunk=chunk, report=hook, **common)
+    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, every=every, report=hook, **common)
     return (*out, None)
 
 

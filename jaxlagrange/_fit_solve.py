@@ -250,13 +250,19 @@ def damped_step(lin: Linear, x, s, lam, D, bounds):
     return x1, s1, pred, where, exploded
 
 
-def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, chunk, report):
-    """``steps`` optax updates of ``(x, s)`` on ``loss = Σ R² / n_obs`` in compiled ``while_loop`` chunks of
-    ``chunk`` steps (``report(done, loss, x) -> stop`` between chunks, for progress and callbacks). The best iterate
+# the most optax steps per compiled call (the size of its loss history)
+_CHUNK = 1024
+
+
+def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, every, report):
+    """``steps`` optax updates of ``(x, s)`` on ``loss = Σ R² / n_obs`` in compiled ``while_loop`` chunks of at most
+    ``_CHUNK`` steps, so that the loss history never preallocates the step cap (``report(done, loss, x) -> stop``
+    after every ``every`` steps, for progress and callbacks). The best iterate
     seen is kept; a non-finite loss or exploding parameters stop the loop there.
 
     Returns ``(x, s, losses, done, code, culprit)`` as ``levenberg_marquardt`` (without ``lin``)."""
     opt = optax.with_extra_args_support(optimizer)
+    chunk = min(steps, _CHUNK)
 
     def objective(y, data):
         return jnp.sum(R(y[0], y[1], data) ** 2) / n_obs
@@ -287,15 +293,17 @@ def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, chunk, repor
     y = (x0, s0)
     opt_state = opt.init(y)
     best = (jnp.asarray(jnp.inf, x0.dtype), y)
-    history, done, code, culprit = [], 0, RUNNING, 0
+    history, done, code, culprit, due = [], 0, RUNNING, 0, every
     while done < steps and code == RUNNING:
-        count = min(chunk, steps - done)
+        count = min(chunk, steps - done, due - done if report is not None else steps)
         i, y, opt_state, losses, best, code, culprit = run(y, opt_state, best, data, count)
         i, code, culprit = int(i), int(code), int(culprit)
         history.append(np.asarray(losses[:i]))
         done += i
-        if report is not None and report(done, float(best[0]), best[1][0]):
-            code = CALLBACK
+        if report is not None and (done >= due or done == steps or code != RUNNING):
+            due += every
+            if report(done, float(best[0]), best[1][0]):
+                code = CALLBACK if code == RUNNING else code
     if not np.isfinite(float(best[0])):  # not one finite step (params0 itself was bad): return the start
         best = (best[0], (x0, s0))
     x, s = best[1]

@@ -144,6 +144,8 @@ def weights(weights, n: int, has_qdot: bool, dtype):
         if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"weights: {name} must be finite and non-negative")
         out.append(np.broadcast_to(w, (n,)))
+    if not (out[0].any() or out[1].any()):
+        raise ValueError("weights are all zero: the loss would not depend on the data; give w_q or w_qdot > 0")
     if out[1].any() and not has_qdot:
         raise ValueError("weights: w_qdot > 0 needs observed velocities, but observed.qdot is None")
     return out
