@@ -398,6 +398,11 @@ class Robot(System):
         """The same robot with joint inputs ``τ(q, q̇, t) -> (n,)`` added to the damping forces."""
         return dataclasses.replace(self, forces=dataclasses.replace(self.forces, inputs=inputs))
 
+    def with_damping(self, damping) -> Robot:
+        """The same robot with viscous joint damping ``d`` (a scalar or ``(n,)``): the forces ``−d ⊙ q̇``."""
+        d = jnp.broadcast_to(jnp.asarray(damping, dtype=jnp.result_type(float)), (self.tree.n,))
+        return dataclasses.replace(self, forces=dataclasses.replace(self.forces, damping=d))
+
     def with_gravity(self, gravity) -> Robot:
         return dataclasses.replace(self, lagrangian=dataclasses.replace(self.lagrangian, gravity=gravity))
 
