@@ -1,6 +1,6 @@
-"""The cost of RK4's runaway-step flag (``_integrators/rk4._GROWTH``): the double pendulum of ``run.py`` (batch
-4096, 1000 steps) with the flag and with a copy of RK4 whose steps report ``ok`` without it, side by side in one
-process, alternating, median of the per-round ratio.
+"""The cost of the runaway-step flag (``_simulate._GROWTH``): the double pendulum of ``run.py`` (batch 4096, 1000
+RK4 steps) with the flag and compiled without it, side by side in one process, alternating, median of the
+per-round ratio.
 
     python benchmarks/bench_runaway.py [--batch B] [--steps S] [--repeats R]
 """
@@ -29,11 +29,22 @@ import jaxlagrange as jl
 
 @dataclasses.dataclass(frozen=True)
 class Unflagged(jl.RK4):
-    """RK4 as it was: the step's ``ok`` is always True (the growth test's reductions are then dead code)."""
+    """RK4 under another name, so that its loop is compiled (and cached) apart: traced without the flag."""
 
-    def step(self, problem, state, t, dt):
-        state, _ = super().step(problem, state, t, dt)
-        return state, jnp.ones((), bool)
+
+def without_flag(run):
+    """``run`` traced (on its first call) with ``_ran_away`` returning False: the loop as it was without it."""
+    import jaxlagrange._simulate as sim
+
+    def call(*args):
+        keep = sim._ran_away
+        sim._ran_away = lambda before, after, dt: jnp.zeros(jnp.shape(sim._amax(before[0])), bool)
+        try:
+            return run(*args)
+        finally:
+            sim._ran_away = keep
+
+    return call
 
 
 def main():
@@ -45,7 +56,7 @@ def main():
     q0, v0 = (jnp.asarray(x) for x in R.double_pendulum_state(opts.batch))
     fns = {
         "flagged": R.engine_route(R.double_pendulum_lagrangian, DT, opts.steps, method=jl.RK4()),
-        "unflagged": R.engine_route(R.double_pendulum_lagrangian, DT, opts.steps, method=Unflagged()),
+        "unflagged": without_flag(R.engine_route(R.double_pendulum_lagrangian, DT, opts.steps, method=Unflagged())),
     }
     res = side_by_side(fns, (q0, v0), opts.repeats)
     for name, r in res.items():

@@ -136,6 +136,29 @@ def _columns(x) -> tuple:
     return tuple(x[:, i] for i in range(x.shape[-1]))
 
 
+# A step whose state grows by more than this factor is flagged as a runaway. The size of a state is
+# ``max|q| + |dt| max|q̇|``, in units of q. A resolved step changes it by a factor of a few at most (free flight
+# from q = 0 doubles it; a force switched on as tᵖ from rest grows it by about 2ᵖ⁺²/(p + 3) in the second step);
+# RK4 outside its stability interval multiplies it by about (ω dt)⁴/24 per step: 4·10⁶ for ω dt = 100, flagged
+# at the first step instead of ~50 steps later at overflow. Physically unstable motion grows as e^{λ dt} per step:
+# 10³ is λ dt ≈ 7. A state of size 0 (at rest at q = 0) has nothing to compare with. Checked here, on the observed
+# states before and after each step, so that it holds for every integrator alike (benchmarks/bench_runaway.py:
+# within noise on the double pendulum's fast loop).
+_GROWTH = 1e3
+
+
+def _amax(x):
+    """Per batch element, ``max |x|`` over the coordinates: ``x`` is ``(B, n)``, or a tuple of ``(B,)`` columns."""
+    cols = [jnp.abs(c) if isinstance(x, tuple) else jnp.max(jnp.abs(c), axis=-1) for c in jax.tree_util.tree_leaves(x)]
+    return functools.reduce(jnp.maximum, cols)
+
+
+def _ran_away(before, after, dt):
+    """``(B,)``: whether each element's state grew more than ``_GROWTH``-fold in the step (see above)."""
+    size0 = _amax(before[0]) + jnp.abs(dt) * _amax(before[1])
+    return (_amax(after[0]) > _GROWTH * size0) & (size0 > 0)
+
+
 def _all_finite(x):
     """Per batch element: every entry of ``x`` (``(B, n)``, or a tuple of ``(B,)``) is finite."""
     if isinstance(x, tuple):
@@ -179,6 +202,9 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
         q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
         return s, ok & _all_finite(q) & _all_finite(v)
 
+    def sides(s):  # (q, q̇) in the state's own layout: (B, n) arrays, or (B,) columns on the entry route
+        return jax.vmap(lambda x: integrator.observe(problem, x))(s)
+
     def step(carry):
         k, s, failed = carry
         t = t0 + k * dt
@@ -189,6 +215,7 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
             # batch-level cond, when an element that has not failed before came out non-finite
             redo = jnp.any(~good & (failed < 0))
             s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t, u), lambda: (s_new, good))
+        good = good & ~_ran_away(sides(s), sides(s_new), dt)
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -11,19 +10,6 @@ import jax.numpy as jnp
 from .._constraints import project_state
 from .._motion import solve
 from .base import AbstractIntegrator
-
-
-# A step whose state grows by more than this factor is flagged as a runaway. The size of a state is
-# ``max|q| + |dt| max|q̇| (+ dt² max|q̈|)``, in units of q. A resolved step changes it by a factor of a few at most
-# (free flight doubles it from q = 0; a force switched on as tᵖ grows it by 2ᵖ in the second step); RK4 outside
-# its stability interval multiplies it by about (ω dt)⁴/24 per step: 4·10⁶ for ω dt = 100, flagged at the first
-# step instead of ~50 steps later at overflow. Physically unstable motion grows by e^{λ dt}: 10³ is λ dt ≈ 7.
-_GROWTH = 1e3
-
-
-def _amax(x):
-    """``max |x|`` over every entry of ``x`` (an array, or a tuple of scalars on the entry route)."""
-    return functools.reduce(jnp.maximum, [jnp.max(jnp.abs(e)) for e in jax.tree_util.tree_leaves(x)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,13 +51,11 @@ class RK4(AbstractIntegrator):
         k2q, k2v = axpy(v, h2, k1v), a(axpy(q, h2, k1q), axpy(v, h2, k1v), t + h2)
         k3q, k3v = axpy(v, h2, k2v), a(axpy(q, h2, k2q), axpy(v, h2, k2v), t + h2)
         k4q, k4v = axpy(v, dt, k3v), a(axpy(q, dt, k3q), axpy(v, dt, k3v), t + dt)
-        size0 = _amax(q) + jnp.abs(dt) * _amax(v) + dt * dt * _amax(k1v)
         q = rk_sum(q, k1q, k2q, k3q, k4q)
         v = rk_sum(v, k1v, k2v, k3v, k4v)
         if problem.constrained and self.project_iters > 0:
             q, v = project_state(problem, q, v, t + dt, self.project_iters)
-        # A runaway step (see ``_GROWTH``); a state at exact rest at 0 with no force has no size to compare with
-        return (q, v), (_amax(q) + jnp.abs(dt) * _amax(v) <= _GROWTH * size0) | (size0 == 0)
+        return (q, v), jnp.ones((), bool)
 
     def observe(self, problem, state):
         return state
