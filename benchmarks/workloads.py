@@ -351,6 +351,7 @@ def main():
     ap.add_argument("--cell")
     ap.add_argument("--rows", default="")
     ap.add_argument("--batch", type=int, default=None)
+    ap.add_argument("--skip", type=int, default=0, help="leave out the first SKIP rows")
     ap.add_argument("--columns", default="", help="comma-separated subset of columns")
     ap.add_argument("--timeout", type=float, default=120)
     ap.add_argument("--json", default=None, help="also write the raw results here")
@@ -360,7 +361,7 @@ def main():
         print(json.dumps(cell(*json.loads(args.cell))))
         return
     start = time.time()
-    rows = [r for r in ROWS if args.rows in r[0] and (args.batch is None or r[2] == args.batch)]
+    rows = [r for r in ROWS[args.skip :] if args.rows in r[0] and (args.batch is None or r[2] == args.batch)]
     load = os.getloadavg()
     allcols = list(OPTIONS) + ["hand"] + (["before"] if args.before else [])
     want = set(args.columns.split(",")) if args.columns else None
