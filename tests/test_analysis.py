@@ -115,6 +115,7 @@ def test_bead_on_rotating_hoop():
     np.testing.assert_allclose(w_bottom, [-np.sqrt(omega**2 - G / R)], rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_grad_and_vmap_through_equilibria_and_modes():
     # dΩ/dω of Ω = ω sin θ₀ = √(ω² − g²/(ω² R²)), through the Newton solve (its implicit derivative)
     def Omega(omega):
@@ -130,6 +131,7 @@ def test_grad_and_vmap_through_equilibria_and_modes():
     np.testing.assert_allclose(jax.grad(theta)(5.0), jax.grad(lambda w: jnp.arccos(G / w**2))(5.0), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_grad_jit_vmap_of_normal_modes():
     # frequencies of the general double pendulum against the closed form, differentiated in l₂ and mapped over g
     model = lambda l2, g: systems.catalog()["double_pendulum"](m2=0.8, l2=l2, g=g)

@@ -300,6 +300,7 @@ def _env():
     return env
 
 
+@pytest.mark.slow
 def test_python_dash_m_runs_a_user_file(tmp_path):
     # A fresh process: `python -m jaxlagrange` on a user file, writing a file that loads back with its metadata.
     out_file = tmp_path / "p.npz"
@@ -405,6 +406,7 @@ def test_an_unwritable_folder_is_refused_before_any_work(capsys, monkeypatch, tm
     assert rc == 2 and "no permission" in err
 
 
+@pytest.mark.slow
 def test_files_are_written_when_stdout_has_no_reader(tmp_path):
     # `run ... --out f.npz | head -1` with the reader gone before the first line: every print meets a broken pipe,
     # and the trajectory file is still written, whole, with the run's own exit status and no traceback.
@@ -457,6 +459,7 @@ def _wait_for(path, proc, timeout=200.0):
 
 
 @pytest.mark.parametrize("route", ["unnamed", "named"])
+@pytest.mark.slow
 def test_sigterm_while_writing_leaves_no_temporary_file(tmp_path, route):
     # SIGTERM in the middle of writing --out: one line, exit 143 (128 + 15), and the folder holds nothing at all:
     # neither the output nor a hidden .tmp-* file, whichever way the temporary file was made.
@@ -604,6 +607,7 @@ def test_diverged_trajectories_are_reported_and_the_status_is_3(capsys, tmp_path
     assert np.all(np.isfinite(traj.q[1:, : first - 2]))
 
 
+@pytest.mark.slow
 def test_readme_command_line_examples_run(capsys, monkeypatch, tmp_path):
     # Every command of the README's command-line blocks runs as written (from a scratch folder; the repository's
     # own files by absolute path), with the exit status the README gives: 3 for the stiff spring, 0 otherwise.

@@ -142,6 +142,7 @@ BLOCKS = [(p, i, code) for p in PAGES for i, code in enumerate(RUN_BLOCK.findall
 
 
 @pytest.mark.parametrize("page, index, code", BLOCKS, ids=[f"{p.stem}-{i}" for p, i, _ in BLOCKS])
+@pytest.mark.slow
 def test_docs_block_runs(page, index, code):
     exec(compile(code, f"{page.relative_to(ROOT)} block {index}", "exec"), {"__name__": "__docs__"})
 

@@ -134,6 +134,7 @@ def test_unobserved_velocities_are_fitted():
     assert np.max(np.abs(np.asarray(res.initial_states.qdot) - exact)) < 0.05
 
 
+@pytest.mark.slow
 def test_damping_force_and_mass_together():
     # a System with a generalized force Q = −c q̇ (Rayleigh damping): fit c together with m2
     true_c = 0.3
@@ -252,6 +253,7 @@ def test_least_squares_progress_and_callback(capsys):
         assert res.converged and res.steps < 50 and abs(float(res.params["k"]) - 2.0) < 1e-4
 
 
+@pytest.mark.slow
 def test_solver_option_reaches_simulate():
     # solver= passes through to jl.simulate: the LU and least-squares solves give the same fit as Cholesky here
     obs = oscillator_data()

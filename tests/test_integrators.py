@@ -43,6 +43,7 @@ def _reference(L, q0, v0, T):
     [("rk4", 4, [0.02, 0.01, 0.005, 0.0025]), ("variational", 2, [0.02, 0.01, 0.005, 0.0025])],
 )
 @pytest.mark.parametrize("system", ["double", "driven"])
+@pytest.mark.slow
 def test_convergence_order(method, order, dts, system):
     # log(error) against log(dt) has slope = the method's order (4 for RK4, 2 for the midpoint variational rule).
     L, q0, v0 = {

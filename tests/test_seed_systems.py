@@ -320,6 +320,7 @@ def test_charged_particle_lorentz_force(charged_pair):
     np.testing.assert_allclose(dL, dL_ref, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_gauge_transform_leaves_the_trajectory(charged_pair):
     # The same simulated trajectory (≤ 1e-10) from L and from the gauge-transformed L'; the gauge parameter of the
     # factory and the gauge_transform helper agree.
