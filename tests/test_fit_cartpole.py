@@ -114,7 +114,7 @@ def test_truncated_fit_is_not_converged_and_warns():
 
 @pytest.mark.parametrize(
     "optimizer",
-    [None, "lbfgs", pytest.param("gauss_newton", marks=pytest.mark.slow), pytest.param("adam", marks=pytest.mark.slow)],
+    [None] + [pytest.param(o, marks=pytest.mark.slow) for o in ("lbfgs", "gauss_newton", "adam")],
 )
 def test_still_data_determine_nothing_with_any_optimizer(optimizer):
     # no force and the pole hanging still: the positions are pure noise, which no parameter moves by more than a
@@ -160,6 +160,7 @@ def held_input(p, q, v, t, u):
     return jnp.stack([u[0] - p["b"] * v[0], jnp.zeros_like(v[1])])
 
 
+@pytest.mark.slow
 def test_logged_held_input_recovers_the_parameters():
     # controls=: the chirp logged at the observation times and held between them (zero-order hold, as a data
     # logger records it), one row per observation interval. The data integrate each interval with its constant
