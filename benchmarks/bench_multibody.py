@@ -37,7 +37,8 @@ THREADS = 2
 
 
 def erd_path(rel: str) -> str:
-    return str(metadata.distribution("example-robot-data").locate_file(f"cmeel.prefix/share/example-robot-data/robots/{rel}"))
+    dist = metadata.distribution("example-robot-data")
+    return str(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{rel}"))
 
 
 def engine(robot):

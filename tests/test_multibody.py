@@ -280,8 +280,9 @@ def closed_form_lagrangian(s, sdot, t):
     def centres(t2):
         t3, t4 = closed_form_angles(t2)
         b = jnp.array([A * jnp.cos(t2), A * jnp.sin(t2)])
-        return jnp.stack([0.5 * b, b + 0.5 * B * jnp.array([jnp.cos(t3), jnp.sin(t3)]),
-                          jnp.array([D, 0.0]) + 0.5 * C * jnp.array([jnp.cos(t4), jnp.sin(t4)])]), jnp.stack([t2, t3, t4])
+        centre3 = jnp.array([D, 0.0]) + 0.5 * C * jnp.array([jnp.cos(t4), jnp.sin(t4)])
+        centres = jnp.stack([0.5 * b, b + 0.5 * B * jnp.array([jnp.cos(t3), jnp.sin(t3)]), centre3])
+        return centres, jnp.stack([t2, t3, t4])
 
     (P, ang), (Pd, angd) = jax.jvp(centres, (s[0],), (sdot[0],))
     m, l = jnp.array(MASS), jnp.array([A, B, C])

@@ -13,7 +13,8 @@ import jaxlagrange as jl
 
 pin = pytest.importorskip("pinocchio")
 try:
-    ROBOTS = Path(str(metadata.distribution("example-robot-data").locate_file("cmeel.prefix/share/example-robot-data/robots")))
+    _DIST = metadata.distribution("example-robot-data")
+    ROBOTS = Path(str(_DIST.locate_file("cmeel.prefix/share/example-robot-data/robots")))
 except metadata.PackageNotFoundError:
     pytest.skip("example-robot-data is not installed", allow_module_level=True)
 

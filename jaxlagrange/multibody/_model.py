@@ -52,7 +52,6 @@ from ._spatial import (
     rpy_matrix,
     sadd,
     smul,
-    ssub,
     ssum,
     vadd,
     vcross,
@@ -390,7 +389,8 @@ class Robot(System):
             new = {**self.lagrangian.inertials, **p}
         else:
             if not isinstance(p, jax.core.Tracer) and np.shape(p) != (10 * len(names),):
-                raise ValueError(f"with_inertials: a flat vector must have shape ({10 * len(names)},), got {np.shape(p)}")
+                raise ValueError(f"with_inertials: a flat vector must have shape ({10 * len(names)},), "
+                                 f"got {np.shape(p)}")
             new = {name: p[10 * j : 10 * j + 10] for j, name in enumerate(names)}
         return dataclasses.replace(self, lagrangian=dataclasses.replace(self.lagrangian, inertials=new))
 

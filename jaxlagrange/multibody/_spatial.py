@@ -24,17 +24,6 @@ def rpy_matrix(rpy) -> np.ndarray:
     )
 
 
-def skew(a):
-    """``[a]×`` with ``[a]× b = a × b``."""
-    z = jnp.zeros_like(a[0])
-    return jnp.stack([jnp.stack([z, -a[2], a[1]]), jnp.stack([a[2], z, -a[0]]), jnp.stack([-a[1], a[0], z])])
-
-
-def vee(S):
-    """The vector ``w`` of a skew-symmetric ``S = [w]×`` (its antisymmetric part, so rounding stays symmetric)."""
-    return 0.5 * jnp.stack([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
-
-
 def axis_rotation(axis: np.ndarray, angle):
     """Rodrigues' ``R = cos θ 1 + sin θ [a]× + (1 − cos θ) a aᵀ`` about the unit constant ``axis``.
 

@@ -85,7 +85,8 @@ def _link(el) -> Link:
         I = np.zeros((3, 3))
     else:
         ixx, ixy, ixz, iyy, iyz, izz = (
-            float(_floats(inertia_el, a, f"{where} <inertia>", 1)[0]) for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+            float(_floats(inertia_el, a, f"{where} <inertia>", 1)[0])
+            for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
         )
         I = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     R = rpy_matrix(rpy)  # the inertia is given in the inertial frame, rotated by rpy from the link frame
@@ -159,7 +160,7 @@ def from_urdf(source, *, gravity=(0.0, 0.0, -9.81), floating_base: bool = False)
             world += "_"
         roots = {link.name for link in links} - {j.child for j in joints}
         if len(roots) != 1:
-            raise ValueError(f"from_urdf {where}: the links must form one tree with one root; roots found: {sorted(roots)}")
+            raise ValueError(f"from_urdf {where}: the links must form one tree with one root; roots: {sorted(roots)}")
         links = [Link(world), *links]
         joints = [Joint("root_joint", "free", world, roots.pop()), *joints]
     try:
