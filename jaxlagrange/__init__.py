@@ -22,6 +22,7 @@ from ._dynamics import momenta as momenta
 from ._fit import FitResult as FitResult
 from ._fit import default_optimizer as default_optimizer
 from ._fit import fit as fit
+from ._fit_result import IdentifiabilityWarning as IdentifiabilityWarning
 from ._forces import rayleigh as rayleigh
 from ._hamiltonian import hamilton_equations as hamilton_equations
 from ._hamiltonian import hamiltonian as hamiltonian
@@ -38,6 +39,8 @@ from ._lyapunov import lyapunov_exponent as lyapunov_exponent
 from ._motion import accelerations as accelerations
 from ._motion import constraint_forces as constraint_forces
 from ._motion import multipliers as multipliers
+from ._poincare import PoincareSection as PoincareSection
+from ._poincare import poincare_section as poincare_section
 from ._plot import animate as animate
 from ._plot import plot_fit as plot_fit
 from ._plot import plot_trajectory as plot_trajectory
@@ -46,6 +49,7 @@ from ._progress import NoProgressMeter as NoProgressMeter
 from ._progress import TqdmProgressMeter as TqdmProgressMeter
 from ._project import project as project
 from ._simulate import simulate as simulate
+from ._state_space import state_space as state_space
 from ._sweep import sweep as sweep
 from ._system import System as System
 from ._trajectory import SimulationError as SimulationError

@@ -50,9 +50,48 @@ def check_dt(dt, dtype=None) -> None:
 def check_time(t0, name: str = "t0") -> None:
     if is_tracer(t0):
         return
-    t_val = np.asarray(t0)
-    if t_val.shape != () or not np.isfinite(t_val):
-        raise ValueError(f"{name} must be a finite scalar, got {t0!r}")
+    t_val = np.asarray(t0) if isinstance(t0, (int, float, complex, np.number, np.ndarray, jax.Array)) else None
+    real = t_val is not None and (np.issubdtype(t_val.dtype, np.floating) or np.issubdtype(t_val.dtype, np.integer))
+    if not real or t_val.shape != () or isinstance(t0, bool) or not np.isfinite(t_val):
+        raise ValueError(f"{name} must be a finite real scalar, got {t0!r}")
+
+
+# Step counters and failure indices are int32 in the loop (``t = t0 + k dt``); past this they would wrap.
+MAX_STEPS = 2**31 - 2
+
+
+def check_time_grid(t0, dt, steps: int, dtype) -> None:
+    """The times ``t0 + k dt`` must advance by about ``dt`` in ``dtype``: where ``|t|`` is so large that its
+    spacing exceeds ``dt / 2`` (``t0 = 1e20``, ``dt = 0.1``: ``t0 + dt`` rounds to ``t0``), the steps would see
+    times off by more than half a step (a long float32 run's times, off by a few percent of ``dt``, pass). And ``steps`` must fit the loop's int32 step counter."""
+    if steps > MAX_STEPS:
+        raise ValueError(f"steps = {steps} is more than the {MAX_STEPS} steps one simulate call counts (int32)")
+    if is_tracer(t0, dt):
+        return
+    t0, dt = np.asarray(t0, dtype), np.asarray(dt, dtype)
+    with np.errstate(over="ignore"):
+        end = t0 + np.asarray(steps, dtype) * dt
+        spacing = np.spacing(np.maximum(np.abs(t0), np.abs(end)))
+    if not np.isfinite(end) or spacing > 0.5 * dt:
+        raise ValueError(
+            f"t0 = {float(t0):g} is too large for dt = {float(dt):g} in {np.dtype(dtype).name}: the time "
+            f"{float(t0):g} + k·dt is rounded to multiples of {float(spacing):.3g}, so the times would not advance "
+            "by dt; shift the time origin (t0 near 0) or use a larger dt"
+        )
+
+
+def check_newton_options(name: str, tol, max_steps) -> tuple[float | None, int]:
+    """``(tol, max_steps)`` of a Newton solve (``equilibria``, ``velocities``): ``tol`` ``None`` (the default) or
+    positive and finite, ``max_steps`` an integer ``≥ 1``."""
+    if tol is not None:
+        t = np.asarray(tol)
+        real = np.issubdtype(t.dtype, np.floating) or np.issubdtype(t.dtype, np.integer)
+        if t.shape != () or not real or not np.isfinite(t) or t <= 0:
+            raise ValueError(f"{name}: tol must be a positive, finite number (or None for the default), got {tol!r}")
+        tol = float(t)
+    if not isinstance(max_steps, (int, np.integer)) or isinstance(max_steps, bool) or max_steps < 1:
+        raise ValueError(f"{name}: max_steps must be an integer >= 1, got {max_steps!r}")
+    return tol, int(max_steps)
 
 
 def check_save_every(save_every, steps: int) -> int:
@@ -112,7 +151,10 @@ def _size(n_bytes: float) -> str:
 
 def check_output_size(batch: int, saves: int, n: int, m: int, dtype, limit, save_every: int) -> None:
     """Refuse, before anything is traced, a run whose saved output (``q``, ``q̇``, multipliers) cannot fit."""
-    limit = memory_limit() if limit is None else limit
+    if limit is None:
+        limit = memory_limit()
+    elif not isinstance(limit, (int, float, np.integer, np.floating)) or isinstance(limit, bool) or not limit > 0:
+        raise ValueError(f"max_output_bytes must be a positive number of bytes (or None), got {limit!r}")
     itemsize = np.dtype(dtype).itemsize
     need = batch * saves * (2 * n + m) * itemsize
     if need > limit:
@@ -227,6 +269,11 @@ def initial_quantities(problem: Problem, q, qdot, t) -> dict:
         out["eig"] = jnp.linalg.eigvalsh(Ms)
     if problem.constraints is not None:
         out["c"] = jax.vmap(lambda a, b: constraint_terms(problem.constraints, a, b, t)[0])(q, qdot)
+    if problem.velocity_constraints is not None:
+        # the multiplier equations take D affine in q̇ (D = A(q, t) q̇ + a(q, t)): its ∂²D/∂q̇² must vanish
+        D = problem.velocity_constraints
+        Dvv = jax.vmap(lambda a, b: jax.jacfwd(jax.jacfwd(lambda v: jnp.asarray(D(a, v, t)).astype(q.dtype)))(b))
+        out["D_vv"] = jnp.max(jnp.abs(Dvv(q, qdot)), axis=(-1, -2, -3))
     if problem.constrained:
         A, d, _ = jax.vmap(lambda a, b: stacked_terms(problem, a, b, t))(q, qdot)
         out.update(A=A, cdot=d, Jscale=jnp.max(jnp.abs(A), axis=(-1, -2)))
@@ -279,7 +326,9 @@ def check_state(problem: Problem, q, qdot, t, *, surface: bool = True) -> None:
     are independent, and (with ``surface``) the states lie on the constraint surface. Skipped where traced."""
     if is_tracer(q, qdot, t):
         return
-    data, static = partition(problem.replace(fast_math=False))
+    # the forces enter none of the checked quantities: without them a force that closes over traced values (the
+    # inputs of a loss under grad) leaves the checks concrete, and no unused check is compiled into the caller
+    data, static = partition(problem.replace(forces=None, fast_math=False, staged=False))
     res = _initial_quantities(data, q, qdot, t, static=static)
     if is_tracer(res):  # the problem closes over traced values: nothing concrete to check
         return
@@ -294,13 +343,14 @@ def check_quantities(problem: Problem, res: dict, qn, vn, n: int, *, surface: bo
     eig = res["eig"]
     scale = np.maximum(np.max(np.abs(eig), axis=-1), np.finfo(eig.dtype).tiny)
     tol = 100 * n * np.finfo(eig.dtype).eps
-    sing = np.min(np.abs(eig), axis=-1) <= tol * scale
+    # the least-squares solve takes any symmetric M, singular included (what "pinv" is for)
+    sing = (np.min(np.abs(eig), axis=-1) <= tol * scale) & (problem.solver != "pinv")
     if sing.any():
         small = eig[sing][0][np.argmin(np.abs(eig[sing][0]))]
         raise ValueError(
             f"the mass matrix ∂²L/∂q̇² is singular at the initial state (eigenvalue {small:.3g}){_where(sing)}: "
             "some coordinate has no kinetic term, or coordinates are degenerate"
-            + ("; solver='pinv' gives least-squares accelerations" if problem.solver != "pinv" else "")
+            + "; solver='pinv' gives least-squares accelerations"
         )
     if problem.solver == "cholesky":
         notpd = eig[..., 0] < -tol * scale
@@ -313,6 +363,15 @@ def check_quantities(problem: Problem, res: dict, qn, vn, n: int, *, surface: bo
             )
     if not problem.constrained:
         return
+    if "D_vv" in res:
+        curved = res["D_vv"] * np.maximum(1.0, np.max(np.abs(vn), axis=-1))
+        curved = curved > 1e3 * np.finfo(vn.dtype).eps * np.maximum(1.0, res["Jscale"])
+        if curved.any():
+            raise ValueError(
+                "the velocity constraints D(q, qdot, t) must be affine in qdot, D = A(q, t) qdot + a(q, t), but "
+                f"∂²D/∂qdot² ≠ 0 at the initial state (max |∂²D/∂qdot²| = {res['D_vv'][curved][0]:.3g})"
+                f"{_where(curved)}: write them as linear in the velocities"
+            )
     sv = res["sv"]
     rank_tol = max(sv.shape[-1], n) * np.finfo(sv.dtype).eps * 1e3
     deficient = sv[..., -1] <= rank_tol * np.maximum(sv[..., 0], np.finfo(sv.dtype).tiny)

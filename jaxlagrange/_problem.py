@@ -11,10 +11,18 @@ The problem also carries the two choices of how its equations ``M q̈ = f (+ J�
   partial pivoting), ``"pinv"`` (least squares, as in Lagrangian Neural Networks);
 - ``route``: ``"entries"`` (the Euler–Lagrange terms built scalar entry by scalar entry, ``_entries.py``: one fused
   loop at run time, for small programs) or ``"arrays"`` (``_dynamics.py``: compile time grows slowly with ``n``).
-  It is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
+  ``simulate`` takes it from the route table (``_route.decide``, which also looks at the batch and the transform);
+  elsewhere it is decided once per problem at trace time (``routed``), from the size of ``L``'s program.
 
-and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` on its fast struct-of-arrays loop)
+and one choice of how the evaluation is compiled: ``staged`` (set by ``simulate`` from the route table)
 makes every evaluation of ``q̈`` its own compiled unit (see ``_motion._staged``).
+
+Inputs (``simulate(..., controls=U)``): the forces then take the input, ``Q(q, q̇, t, u)``. The input is a property
+of a whole step, not of a stage, so it is bound into the problem for that step (``with_input``): the step sees an
+ordinary ``Q(q, q̇, t)`` with ``u`` held, every stage of an RK4 step and every substep of a variational step reads
+the same ``u`` by construction, and neither the integrators nor the two evaluation routes need to know about
+inputs. Which signature a System's forces have is decided by a trial trace (``forces_take_input``), not by
+inspecting arguments: a ``Partial``, a dataclass with ``__call__`` or ``*args`` all answer a trace the same way.
 
 A ``Problem`` is a pytree: array leaves inside the callables are data, so a new parameter value never recompiles.
 """
@@ -28,16 +36,10 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from ._route import entries_fit, fits_entries_size
 from ._system import System
 
 SOLVERS = ("cholesky", "lu", "pinv")
-
-# The scalar-entry route is used when ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is
-# about ``K n (n + 3) / 2`` scalar operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time
-# grows faster than linearly in it. Beyond, the array route, whose trace and compile time grow slowly with ``n``.
-_ENTRIES_MAX = 6
-_ENTRIES_BUDGET = 400
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -65,11 +67,64 @@ class Problem:
         stays on only where it can pay: on the entry route, for a Lagrangian that calls ``sin`` or ``cos``."""
         if self.route != "auto":
             return self
-        route, trig = _choose_route(self, q, qdot, t)
+        size, trig, _ = program_facts(self, q, qdot, t)
+        route = "entries" if entries_fit(q.shape[-1], size) else "arrays"
         return dataclasses.replace(self, route=route, fast_math=self.fast_math and route == "entries" and trig)
 
     def replace(self, **changes) -> Problem:
         return dataclasses.replace(self, **changes)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class HeldInput:
+    """``Q(q, q̇, t) = forces(q, q̇, t, u)`` with the input ``u`` held: the forces of one step of a controlled run.
+    A pytree, so ``u`` (a traced value inside the loop) is data."""
+
+    forces: Callable
+    u: object
+
+    def __call__(self, q, qdot, t):
+        return self.forces(q, qdot, t, self.u)
+
+
+def with_input(problem: Problem, u) -> Problem:
+    """``problem`` with its input-taking forces ``Q(q, q̇, t, u)`` evaluated at the held input ``u``."""
+    return problem.replace(forces=HeldInput(problem.forces, u))
+
+
+def _traces(f, *args) -> bool:
+    """Whether ``f`` accepts these arguments: a ``TypeError`` is a call with the wrong arguments; any other error
+    comes from inside ``f`` (a placeholder input of the wrong size, say), after the call itself was accepted."""
+    try:
+        jax.eval_shape(f, *args)
+    except TypeError:
+        return False
+    except Exception:  # noqa: BLE001 (see the docstring: the signature matched)
+        return True
+    return True
+
+
+def forces_take_input(problem: Problem, q, qdot, t, u) -> bool | None:
+    """Whether the problem's forces take the input: ``True`` for ``Q(q, q̇, t, u)``, ``False`` for ``Q(q, q̇, t)``
+    (``None`` without forces), decided by a trial trace (``jax.eval_shape``, nothing runs) with the shapes of one
+    state and one input row ``u`` (``(k,)``; ``None``: a placeholder ``(1,)``). The signature the caller asks for is
+    tried first, so forces that accept both (``u=None`` as a default) count as what is asked. When neither traces,
+    the answer is the signature asked for: the caller's structure check then reports the forces' own error."""
+    Q = problem.forces
+    if Q is None:
+        return None
+    shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
+    q, qdot = shape(q), shape(qdot)
+    t = jax.ShapeDtypeStruct((), q.dtype)
+    u_like = jax.ShapeDtypeStruct((1,), q.dtype) if u is None else shape(u)
+    want = u is not None
+    tries = ((q, qdot, t, u_like), (q, qdot, t)) if want else ((q, qdot, t), (q, qdot, t, u_like))
+    if _traces(Q, *tries[0]):
+        return want
+    if _traces(Q, *tries[1]):
+        return not want
+    return want
 
 
 def as_time(t, like):
@@ -131,11 +186,16 @@ def _primitives(jaxpr) -> set:
     return out
 
 
-def _choose_route(problem: Problem, q, qdot, t) -> tuple[str, bool]:
-    """``(route, whether L calls sin or cos)``."""
-    n = q.shape[-1]
-    if n > _ENTRIES_MAX:
-        return "arrays", False
-    jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, as_time(t, q)).jaxpr
-    route = "entries" if jaxpr_size(jaxpr) * n * (n + 3) // 2 <= _ENTRIES_BUDGET else "arrays"
-    return route, bool(_primitives(jaxpr) & {"sin", "cos"})
+def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]:
+    """``(size, trig, lookup)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None``
+    when ``n`` is too large for the entry route, untraced), whether ``L`` or the forces call ``sin`` or ``cos``,
+    and whether they index an array by a traced value (``gather``, ``dynamic_slice``); what ``_route`` decides
+    from."""
+    if not fits_entries_size(q.shape[-1]):
+        return None, False, False
+    t = as_time(t, q)
+    jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
+    prims = _primitives(jaxpr)
+    if problem.forces is not None:
+        prims |= _primitives(jax.make_jaxpr(problem.forces)(q, qdot, t).jaxpr)
+    return jaxpr_size(jaxpr), bool(prims & {"sin", "cos"}), bool(prims & {"gather", "dynamic_slice"})

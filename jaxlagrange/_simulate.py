@@ -8,6 +8,7 @@ it could be trusted; the first failed step of each trajectory is kept in the car
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -26,14 +27,16 @@ from ._checks import (
     check_steps,
     check_structure,
     check_time,
+    check_time_grid,
 )
 from ._constraints import on_surface
+from . import _route
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
-from ._problem import Problem, make_problem
+from ._problem import Problem, forces_take_input, make_problem, program_facts, with_input
 from ._progress import NoProgressMeter, as_progress_meter
-from ._pytree import combine, is_batched, is_tracer, partition
+from ._pytree import combine, is_batched, is_reverse, is_tracer, partition
 from ._trajectory import Trajectory
 
 __all__ = ["simulate"]
@@ -46,6 +49,8 @@ def _scan_steps(step, carry, n: int, chunk: int | None):
     def body(c, _):
         return step(c), None
 
+    if n == 1:  # a loop of one trip would cost a loop's overhead per step (and twice that under grad)
+        return step(carry)
     if chunk is None or chunk >= n:
         return jax.lax.scan(body, carry, None, length=n)[0]
     n_chunks, rest = divmod(n, chunk)
@@ -92,31 +97,69 @@ def _init(data, q0, qdot0, t0, *, static, integrator):
     return jax.vmap(lambda q, v: integrator.init(problem, q, v, t0))(q0, qdot0)
 
 
-@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh"))
-def _run(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan, mesh):
+def _knot(U, k, hold: int):
+    """The input held over global step ``k``: row ``k // hold`` of ``U`` (``(K, k)`` shared, or ``(B, K, k)`` one
+    sequence per trajectory), by integer step count, so that every stage of a step (and a step that ends on a knot
+    boundary) reads its own knot, never the next one. The index is an integer, not a function of ``t``.
+
+    ``U`` stays one array that the loop indexes (``dynamic_slice``) rather than a per-step copy: measured, the
+    reverse pass of a 2000-step scan costs the same at K = 10 and K = 2000 knots (XLA turns the transposed slice
+    into an in-place update of ``U``'s cotangent), and the per-step inputs never take ``steps × B × k`` memory."""
+    if U is None:
+        return None
+    return jax.lax.dynamic_index_in_dim(U, k // hold, axis=U.ndim - 2, keepdims=False)
+
+
+@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh", "hold"))
+def _run(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, mesh, hold):
     """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
     1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves.
+    ``U``: the controls (``None``, ``(K, k)`` or ``(B, K, k)``), knot ``j`` held over the ``hold`` steps from
+    ``j · hold``.
 
     With a ``mesh``, the batch axis is split over its devices (``shard_map``): each device integrates its own
     trajectories with the same per-element program, so the results are those of one device.
     """
     local = functools.partial(
-        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan
+        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan, hold=hold
     )
     if mesh is None:
-        return local(data, state, failed, k0, t0, dt)
+        return local(data, state, failed, k0, t0, dt, U)
     split, same = PartitionSpec(_BATCH), PartitionSpec()
     return jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(same, split, split, same, same, same),
+        in_specs=(same, split, split, same, same, same, split if U is not None and U.ndim == 3 else same),
         out_specs=(split, split, split, split),
         check_vma=False,
-    )(data, state, failed, k0, t0, dt)
+    )(data, state, failed, k0, t0, dt, U)
 
 
 def _columns(x) -> tuple:
     return tuple(x[:, i] for i in range(x.shape[-1]))
+
+
+# A step whose state grows by more than this factor is flagged as a runaway. The size of a state is
+# ``max|q| + |dt| max|q̇|``, in units of q. A resolved step changes it by a factor of a few at most (free flight
+# from q = 0 doubles it; a force switched on as tᵖ from rest grows it by about 2ᵖ⁺²/(p + 3) in the second step);
+# RK4 outside its stability interval multiplies it by about (ω dt)⁴/24 per step: 4·10⁶ for ω dt = 100, flagged
+# at the first step instead of ~50 steps later at overflow. Physically unstable motion grows as e^{λ dt} per step:
+# 10³ is λ dt ≈ 7. A state of size 0 (at rest at q = 0) has nothing to compare with. Checked here, on the observed
+# states before and after each step, so that it holds for every integrator alike (benchmarks/bench_runaway.py:
+# within noise on the double pendulum's fast loop).
+_GROWTH = 1e3
+
+
+def _amax(x):
+    """Per batch element, ``max |x|`` over the coordinates: ``x`` is ``(B, n)``, or a tuple of ``(B,)`` columns."""
+    cols = [jnp.abs(c) if isinstance(x, tuple) else jnp.max(jnp.abs(c), axis=-1) for c in jax.tree_util.tree_leaves(x)]
+    return functools.reduce(jnp.maximum, cols)
+
+
+def _ran_away(before, after, dt):
+    """``(B,)``: whether each element's state grew more than ``_GROWTH``-fold in the step (see above)."""
+    size0 = _amax(before[0]) + jnp.abs(dt) * _amax(before[1])
+    return (_amax(after[0]) > _GROWTH * size0) & (size0 > 0)
 
 
 def _all_finite(x):
@@ -126,24 +169,19 @@ def _all_finite(x):
     return jnp.all(jnp.isfinite(x), axis=-1)
 
 
-def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, save_every, plan):
+def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, hold):
+    # the route (``_route.decide``) is already in the problem: its route, fast_math and staged
     problem = combine(data, static)
-    like = integrator.observe(problem, jax.tree_util.tree_map(lambda x: x[0], state))
-    problem = problem.routed(like[0], like[1], t0)
     n_saves = steps // save_every
-    block, chunk = plan
-    fast = problem.fast_math and problem.route == "entries"
+    block, chunk = plan.block, plan.chunk
+    fast = problem.fast_math
     # With the fast sin/cos the batch is carried as one (B,) array per coordinate (see ``_entries``): measured on
     # the double pendulum, that layout is what lets XLA vectorize the polynomials (1.8× faster than (B, n) rows),
     # while with XLA's own sin/cos calls the (B, n) layout is faster (1.8×), so each route keeps its best layout
-    entrywise = fast and integrator.entrywise
+    entrywise = plan.columns
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
-        # and each evaluation of q̈ is compiled as its own unit (``_motion._staged``): on the double pendulum, 1.5×
-        # the steps per second at batch 4096 (1.1× for one trajectory). Not on the (B, n) layout, where it cost
-        # 6–18 % (exact sin/cos, float32, the constrained Cartesian pendulum).
-        problem = problem.replace(staged=True)
-    exact = problem.replace(fast_math=False)
+    exact = problem.replace(fast_math=False, staged=False)
 
     def observe(s):
         q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
@@ -151,26 +189,37 @@ def _run_local(data, state, failed, k0, t0, dt, *, static, integrator, steps, sa
             q, v = jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
         return q, v
 
-    def advance(prob, s, t):
-        s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+    def advance(prob, s, t, u):
+        # with controls the step's input is bound into the problem for the whole step (``with_input``)
+        if u is None:
+            s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+        elif u.ndim == 1:
+            s, ok = jax.vmap(lambda x: integrator.step(with_input(prob, u), x, t, dt))(s)
+        else:
+            s, ok = jax.vmap(lambda x, ui: integrator.step(with_input(prob, ui), x, t, dt))(s, u)
         q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
         return s, ok & _all_finite(q) & _all_finite(v)
+
+    def sides(s):  # (q, q̇) in the state's own layout: (B, n) arrays, or (B,) columns on the entry route
+        return jax.vmap(lambda x: integrator.observe(problem, x))(s)
 
     def step(carry):
         k, s, failed = carry
         t = t0 + k * dt
-        s_new, good = advance(problem, s, t)
+        u = _knot(U, k, hold)
+        s_new, good = advance(problem, s, t, u)
         if fast:
             # the fast sin/cos give NaN outside their range: redo the whole batch's step exactly, under one
             # batch-level cond, when an element that has not failed before came out non-finite
             redo = jnp.any(~good & (failed < 0))
-            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t), lambda: (s_new, good))
+            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t, u), lambda: (s_new, good))
+        good = good & ~_ran_away(sides(s), sides(s_new), dt)
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed
 
-    if block is not None or chunk is not None:
+    if plan.remat:
         # reverse mode then recomputes each step next to its transpose instead of storing the step's
-        # intermediates across the segment: faster on CPU, and a segment costs its carries only
+        # intermediates: faster on CPU (``_route``), and a segment costs its carries only
         step = jax.checkpoint(step)
 
     def save(carry, _):
@@ -199,8 +248,8 @@ def _stack_state(state):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch"))
-def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch):
+@functools.partial(jax.jit, static_argnames=("static", "save_every", "batch", "hold", "first"))
+def _finish(data, q_parts, v_parts, failed, t0, dt, U, *, static, save_every, batch, hold, first):
     """The saves joined into a ``Trajectory`` (multipliers and failure report included) in one compiled call:
     done op by op, this post-processing cost a fresh process more than a short run itself."""
     B = math.prod(batch)
@@ -208,15 +257,28 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
     vs = jnp.concatenate(v_parts, axis=1)[:B]
     failed = failed[:B]
     S, n = qs.shape[1], qs.shape[2]
-    ts = t0 + dt * jnp.arange(S, dtype=qs.dtype) * save_every
-    problem = combine(data, static).replace(fast_math=False)
+    # saved index i is the state after step first + i · save_every
+    steps_at = first + jnp.arange(S) * save_every
+    ts = t0 + dt * steps_at.astype(qs.dtype)
+    problem = combine(data, static).replace(fast_math=False, staged=False)
     lam = None
     if problem.constrained:
         problem = problem.routed(qs[0, 0], vs[0, 0], ts[0])
-        over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
-        lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+        if U is None:
+            over_batch = jax.vmap(lambda q, v, t: solve(problem, q, v, t)[1], in_axes=(0, 0, None))
+            lam = jax.vmap(over_batch, in_axes=(1, 1, 0), out_axes=1)(qs, vs, ts)
+        else:
+            # the multipliers of a saved state are those of the step that starts there (the last knot at the end)
+            knots = jnp.minimum(steps_at // hold, U.shape[-2] - 1)
+            us = U[knots] if U.ndim == 2 else U[:B][:, knots]
+            axis = None if U.ndim == 2 else 0
+            over_batch = jax.vmap(
+                lambda q, v, t, u: solve(with_input(problem, u), q, v, t)[1], in_axes=(0, 0, None, axis)
+            )
+            lam = jax.vmap(over_batch, in_axes=(1, 1, 0, 0 if U.ndim == 2 else 1), out_axes=1)(qs, vs, ts, us)
         lam = lam.reshape(*batch, S, lam.shape[-1])
-    failed_at = jnp.where(failed < 0, -1, (failed + save_every - 1) // save_every)
+    # the first save at or after the failed step (the first save, for a failure in the transient)
+    failed_at = jnp.where(failed < 0, -1, jnp.maximum(0, failed - first + save_every - 1) // save_every)
     return Trajectory(
         ts,
         qs.reshape(*batch, S, n),
@@ -228,6 +290,8 @@ def _finish(data, q_parts, v_parts, failed, t0, dt, *, static, save_every, batch
 
 
 _BATCH = "batch"
+# ``_route.decide``'s forced choices (``{"route": "arrays"}``): set by benchmarks/workloads.py and tests only
+_FORCED: dict = {}
 _LANES = 8
 # Fewer trajectories than this per device are run on one device: the split would only add a copy.
 _MIN_PER_DEVICE = 16
@@ -244,51 +308,88 @@ def _batch_mesh(B: int, devices, traced: bool) -> Mesh | None:
     return Mesh(np.asarray(devs), (_BATCH,))
 
 
+@dataclasses.dataclass(frozen=True)
+class FromStep:
+    """``save_from`` given as the step index of the first save (``jl.sweep`` resolves the time once, outside its
+    compiled call, where ``t0`` and ``dt`` are traced)."""
+
+    step: int
+
+
+def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
+    """``(first, n_saves)`` for ``save_from``: ``first`` the first step ``k`` whose grid time ``t0 + k dt`` is
+    ``≥ save_from`` (a time within ``10⁻⁹`` steps of a grid time counts as that grid time, so that ``save_from=1.0``
+    with ``dt=0.01`` is step 100, not 101 by rounding), then ``n_saves`` saves every ``save_every`` steps up to
+    ``steps``. ``save_every`` need not divide ``steps``: the run ends at the last save."""
+    if not isinstance(save_every, (int, np.integer)) or isinstance(save_every, bool) or save_every < 1:
+        raise ValueError(f"save_every must be a positive integer, got {save_every!r}")
+    if isinstance(save_from, FromStep):
+        return save_from.step, (steps - save_from.step) // int(save_every)
+    if is_tracer(save_from, t0, dt):
+        raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
+    try:
+        ts = float(save_from)
+    except (TypeError, ValueError):
+        raise ValueError(f"save_from must be a finite real number (a time), got {save_from!r}") from None
+    if not math.isfinite(ts):
+        raise ValueError(f"save_from must be finite, got {save_from!r}")
+    t0, dt = float(t0), float(dt)
+    end = t0 + steps * dt
+    x = (ts - t0) / dt
+    first = 0 if x <= 0 else (round(x) if abs(x - round(x)) <= 1e-9 * max(1.0, abs(x)) else math.ceil(x))
+    if first > steps:
+        raise ValueError(
+            f"save_from={save_from!r} is beyond the end of the run (t0 + steps·dt = {end:g}): nothing would be saved"
+        )
+    return first, (steps - first) // int(save_every)
+
+
+def _check_controls(controls, steps: int, dtype):
+    """``controls`` as an array ``(..., K, k)`` of the state's dtype, with ``K`` dividing ``steps``; finite where
+    concrete. Returns ``(U, hold)``, ``hold = steps // K`` the steps each knot is held over."""
+    try:
+        U = jnp.asarray(controls)
+    except TypeError as e:
+        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {e}") from None
+    if not (jnp.issubdtype(U.dtype, jnp.floating) or jnp.issubdtype(U.dtype, jnp.integer)):
+        raise ValueError(f"controls must be real numbers, got dtype {U.dtype}")
+    if U.ndim < 2 or 0 in U.shape:
+        raise ValueError(
+            f"controls must have shape (K, k) (K knots of k inputs) or (..., K, k) with batch axes, got {U.shape}"
+        )
+    K = U.shape[-2]
+    if steps % K:
+        raise ValueError(
+            f"steps={steps} must be a multiple of the number of control knots K={K} (controls shape {U.shape}): "
+            "each knot is held over a whole number of steps"
+        )
+    if not is_tracer(U) and not np.all(np.isfinite(np.asarray(U))):
+        raise ValueError("controls contains non-finite values (NaN or inf)")
+    return U.astype(dtype), steps // K
+
+
+def _check_forces_input(problem: Problem, q, qdot, t, u) -> None:
+    """Refuse forces whose signature does not match ``controls``: ``Q(q, qdot, t, u)`` with, ``Q(q, qdot, t)``
+    without (decided by a trial trace, ``_problem.forces_take_input``)."""
+    takes = forces_take_input(problem, q, qdot, t, u)
+    if u is not None and takes is None:
+        raise ValueError("controls= needs forces Q(q, qdot, t, u) that take the input: pass forces= (or a System's)")
+    if u is not None and not takes:
+        raise ValueError(
+            "controls= was given, but the forces take no input: they accept Q(q, qdot, t) and not "
+            "Q(q, qdot, t, u). Write the forces as Q(q, qdot, t, u) with u the (k,) input row"
+        )
+    if u is None and takes:
+        raise ValueError(
+            "the forces take an input (Q(q, qdot, t, u) and not Q(q, qdot, t)), but no controls= were given: "
+            "pass controls=U, shape (K, k), knot j held over steps j·steps/K … (j+1)·steps/K − 1"
+        )
+
+
 def _pad(x, B_pad: int):
     # copies of the last trajectory: valid states, whose discarded results stay finite
     B = x.shape[0]
     return x if B_pad == B else jnp.concatenate([x, jnp.repeat(x[-1:], B_pad - B, axis=0)])
-
-
-# Below this many steps reverse mode stores every step: a few MB at most, and recomputation would only cost time.
-_MIN_CHECKPOINT_STEPS = 256
-
-
-def _auto_chunk(steps: int, save_every: int, checkpoint) -> tuple[int | None, int | None]:
-    """The checkpointing plan ``(block, chunk)`` for reverse mode: ``block`` saves per checkpointed block of the
-    save loop, or ``chunk`` steps per checkpointed chunk of the steps between two saves (``None``: not used).
-
-    A segment of ``c`` steps (``√steps`` by default) is the unit of recomputation. When saves are closer than ``c``
-    steps, blocks of ``c // save_every`` saves are checkpointed; otherwise the steps between saves run in
-    checkpointed chunks of ``c``. Either way reverse mode keeps the saved outputs, about ``steps / c`` carried
-    states and one segment's intermediates: ``O(√steps)`` states beyond the outputs instead of ``O(steps)``.
-    """
-    if checkpoint is None:
-        if steps < _MIN_CHECKPOINT_STEPS:
-            return None, None
-        checkpoint = True
-    if checkpoint is False or (isinstance(checkpoint, (int, np.integer)) and checkpoint == 0):
-        return None, None
-    if checkpoint is True:
-        c = max(1, math.isqrt(steps))
-    elif isinstance(checkpoint, (int, np.integer)) and checkpoint >= 1:
-        c = int(checkpoint)
-    else:
-        raise ValueError(
-            f"checkpoint must be None, a bool or a positive int segment length in steps, got {checkpoint!r}"
-        )
-    if save_every > c:
-        return None, near_divisor(save_every, c)
-    return near_divisor(steps // save_every, max(1, c // save_every)), None
-
-
-def near_divisor(n: int, target: int) -> int:
-    """A divisor of ``n`` within a factor 2 of ``target`` (the closest), else ``target``: with a divisor there is
-    no remainder loop, so the step is compiled once instead of twice."""
-    divisors = [d for d in range(max(1, target // 2), min(n, 2 * target) + 1) if n % d == 0]
-    if not divisors:
-        return target
-    return min(divisors, key=lambda d: abs(math.log(d / target)))
 
 
 def simulate(
@@ -311,6 +412,8 @@ def simulate(
     max_output_bytes: int | None = None,
     devices=None,
     fast_math: bool | None = None,
+    controls=None,
+    save_from=None,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -319,16 +422,21 @@ def simulate(
       q0, qdot0: ``(..., n)``; leading axes are a batch of independent initial conditions.
       dt: step, positive and finite. steps: number of steps (≥ 1). t0: initial time.
       method: ``"rk4"``, ``"variational"`` or an integrator instance (``jl.RK4(...)``, ``jl.Variational(...)``).
-      constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``.
+      constraints: holonomic ``C(q, t) -> (m,)``. forces: ``Q(q, qdot, t) -> (n,)``, or ``Q(q, qdot, t, u)``
+        with ``controls``.
       velocity_constraints: nonholonomic ``D(q, qdot, t) -> (k,)``, affine in ``qdot``; ``"rk4"`` only.
-      save_every: keep every ``save_every``-th state (must divide ``steps``).
+      save_every: keep every ``save_every``-th state (must divide ``steps``, except with ``save_from``).
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
         (any invertible ``M``), ``"pinv"`` (least squares).
-      checkpoint: reverse-mode memory against time. The run is cut into segments of ``c`` steps, and reverse mode
-        (``jax.grad``, ``jax.vjp``) keeps one state per segment plus the saved outputs, recomputing one segment at
-        a time on the way back: peak memory grows like ``√steps`` instead of ``steps``, for one extra forward pass.
-        ``None`` (default): ``c = √steps`` when ``steps ≥ 256``, else no checkpointing. ``True``: ``c = √steps``.
-        An int: ``c`` itself. ``False``: keep every step (fastest reverse pass, memory ∝ steps).
+      checkpoint: reverse-mode (``jax.grad``, ``jax.vjp``) memory against time. ``None`` (default): each step is
+        recomputed next to its transpose instead of storing its intermediates, and while the carried states of the
+        whole run fit in 4 MB (one double pendulum: 1.3·10⁵ steps) one state per step is kept; beyond, the run is
+        cut into segments of ``√steps`` steps and one state per segment is kept, recomputing one segment at a time
+        (peak memory ``∝ √steps`` beyond the saved outputs, for one extra forward pass). ``True``: those segments
+        always; an int ``c``: segments of ``c`` steps. ``False``: store every step's intermediates (memory
+        ``∝ steps``). Measured (``benchmarks/workloads.py``): the default is the fastest or within noise of it on
+        every gradient row; ``False`` is 2–7× slower on XLA:CPU, where storing a step's many small intermediates
+        costs more than recomputing them, and ``True`` costs one more forward pass.
       check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running. Values that
         are traced (under ``jit``/``grad``/``vmap``, or closed over by ``L``) are skipped, never an error.
       progress: ``None``/``False`` (default), ``True`` for a tqdm bar, or a meter (``jl.TqdmProgressMeter(...)``):
@@ -339,16 +447,33 @@ def simulate(
         at least 16 trajectories per device (on a CPU, ``jax.config.update("jax_num_cpu_devices", os.cpu_count())``
         before any computation gives one device per core); ``False``: one device; a list of devices: those.
         The per-trajectory results do not depend on the split.
-      fast_math: evaluate the ``sin``/``cos`` of ``L`` (on the scalar-entry route, small systems) by plain-``jnp``
-        polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper than XLA:CPU's
-        float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone exactly
-        for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU, also under
-        ``jit``, ``grad`` and ``jvp``, but not under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``; pass
-        ``True`` to have it there); ``False``: off.
+      fast_math: evaluate the ``sin``/``cos`` of ``L`` and the forces (on the scalar-entry route, small systems) by
+        plain-``jnp`` polynomials within 1 ulp of ``jnp.sin``/``jnp.cos`` (``_fastmath``), several times cheaper
+        than XLA:CPU's float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone
+        exactly for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU for
+        batches of at least 16 trajectories per device, also under ``jit``, ``grad`` and ``jvp``; off for smaller
+        batches (there the per-step redo and staging cost more than the polynomials save, and a gradient takes the
+        array route) and under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``). ``True``: on
+        wherever the scalar-entry route can take ``L`` (under ``grad`` too); ``False``: off. The whole decision is
+        the table in ``jaxlagrange/_route.py``.
+      controls: a piecewise-constant input ``U``, shape ``(K, k)`` (``K`` knots of ``k`` inputs, shared by the
+        batch) or ``(..., K, k)`` (batch axes, broadcast against those of ``q0``). ``steps`` must be a multiple of
+        ``K``: knot ``j`` is held over the whole steps ``j·steps/K … (j+1)·steps/K − 1``, so every stage of an RK4
+        step and every substep of a variational step sees the same ``u`` (a zero-order hold, as a DAC does, and
+        RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
+        System's forces may have either signature, and the one that traces with the shapes given (a trial trace
+        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
+        ``U`` in reverse and forward mode, with the same checkpointed memory bound.
+      save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
+        ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
+        beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
+        (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
+        times; ``failed_at`` is 0 for a failure in the transient.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-      failed_at (...))``, ``S = steps // save_every + 1``, in the dtype of ``q0``/``qdot0``. A trajectory whose
+      failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
+      in the dtype of ``q0``/``qdot0``. A trajectory whose
       state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
       ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
@@ -365,33 +490,66 @@ def simulate(
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
-    save_every = check_save_every(save_every, steps)
-    plan = _auto_chunk(steps, save_every, checkpoint)
+    check_time_grid(t0, dt, steps, dtype)
+    if save_from is None:
+        save_every = check_save_every(save_every, steps)
+        first, n_saves = 0, steps // save_every
+    else:
+        first, n_saves = save_grid(save_from, t0, dt, steps, save_every)
+    U, hold = (None, None) if controls is None else _check_controls(controls, steps, dtype)
+    if U is not None and U.ndim > 2:
+        try:
+            shape = np.broadcast_shapes(q0.shape[:-1], U.shape[:-2])
+        except ValueError:
+            raise ValueError(
+                f"the batch axes of controls {U.shape[:-2]} (shape {U.shape}) and of q0 {q0.shape[:-1]} do not "
+                "broadcast"
+            ) from None
+        q0, qdot0 = (jnp.broadcast_to(x, (*shape, q0.shape[-1])) for x in (q0, qdot0))
+        U = jnp.broadcast_to(U, (*shape, *U.shape[-2:])).reshape(math.prod(shape), *U.shape[-2:])
     batch, n = q0.shape[:-1], q0.shape[-1]
     B = math.prod(batch)
     qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
-    m = check_structure(problem, qf[0], vf[0], t0)
-    n_saves = steps // save_every
+    u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
+    _check_forces_input(problem, qf[0], vf[0], t0, u_row)
+    m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
-    traced = is_tracer(qf, vf, t0, dt)
-    batched = is_batched(qf, vf, t0, dt, problem)
-    if fast_math is None:
-        # Not under an outer vmap (jl.fit's windows, jl.sweep): there the exact redo's cond becomes a select that
-        # runs both paths at every step, slower than the exact path alone. Under jit, grad and jvp (whose
-        # predicate stays unbatched) it pays: the double pendulum's gradient costs 3.5× less.
-        fast_math = has_fast_path(dtype) and jax.default_backend() == "cpu" and not batched
-    problem = problem.replace(fast_math=bool(fast_math))
+    traced = is_tracer(qf, vf, t0, dt, U)
+    batched = is_batched(qf, vf, t0, dt, problem, U)
+    mesh = _batch_mesh(B, devices, traced)
+    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    workload = functools.partial(
+        _route.Workload,
+        batch=-(-B // (1 if mesh is None else mesh.size)),
+        n=n,
+        state_bytes=2 * n * jnp.dtype(dtype).itemsize,
+        size=size,
+        trig=trig,
+        lookup=lookup,
+        fast_dtype=has_fast_path(dtype) and jax.default_backend() == "cpu",
+        reverse=is_reverse(qf, vf, t0, dt, problem, U),
+        batched=batched,
+        entrywise=integrator.entrywise,
+    )
+
+    def route_of(run_steps: int, every: int = save_every) -> _route.Route:
+        return _route.decide(
+            workload(steps=run_steps, save_every=every), fast_math=fast_math, checkpoint=checkpoint, **_FORCED
+        )
+
+    plan = route_of(n_saves * save_every) if n_saves else None
+    decided = plan or route_of(max(first, 1))
+    problem = problem.replace(route=decided.route, fast_math=decided.fast_math, staged=decided.staged)
 
     meter = as_progress_meter(progress)
     chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
-    per = near_divisor(n_saves, max(1, n_saves // chunks))
+    per = _route.near_divisor(n_saves, max(1, n_saves // chunks))
     sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
-    mesh = _batch_mesh(B, devices, traced)
     # Each device's share is padded to a multiple of _LANES when the fast polynomials run: XLA:CPU evaluates a
     # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
     # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
@@ -400,9 +558,14 @@ def simulate(
     unit = per * (1 if mesh is None else mesh.size)
     B_run = -(-B // unit) * unit
     qf, vf = _pad(qf, B_run), _pad(vf, B_run)
+    per_element = U is not None and U.ndim == 3
+    if per_element:
+        U = _pad(U, B_run)
     if mesh is not None:
         split = NamedSharding(mesh, PartitionSpec(_BATCH))
         qf, vf = jax.device_put(qf, split), jax.device_put(vf, split)
+        if per_element:
+            U = jax.device_put(U, split)
 
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
@@ -411,6 +574,28 @@ def simulate(
     qs, vs = [qf[:, None]], [vf[:, None]]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
     try:
+        if first:
+            # the transient: one save of its last state, the steps in between in a scan with no outputs
+            state, failed, q_c, v_c = _run(
+                data,
+                state,
+                failed,
+                k,
+                t0,
+                dt,
+                U,
+                static=static,
+                integrator=integrator,
+                steps=first,
+                save_every=first,
+                plan=route_of(first, first),
+                mesh=mesh,
+                hold=hold,
+            )
+            k = k + first
+            qs, vs = [q_c], [v_c]
+            if handle is not None:
+                handle.update(int(k))
         for size in sizes:
             state, failed, q_c, v_c = _run(
                 data,
@@ -419,12 +604,14 @@ def simulate(
                 k,
                 t0,
                 dt,
+                U,
                 static=static,
                 integrator=integrator,
                 steps=size * save_every,
                 save_every=save_every,
-                plan=plan if len(sizes) == 1 else _auto_chunk(size * save_every, save_every, checkpoint),
+                plan=plan if len(sizes) == 1 else route_of(size * save_every),
                 mesh=mesh,
+                hold=hold,
             )
             k = k + size * save_every
             qs.append(q_c)
@@ -435,4 +622,17 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    return _finish(data, tuple(qs), tuple(vs), failed, t0, dt, static=static, save_every=save_every, batch=batch)
+    return _finish(
+        data,
+        tuple(qs),
+        tuple(vs),
+        failed,
+        t0,
+        dt,
+        U,
+        static=static,
+        save_every=save_every,
+        batch=batch,
+        hold=hold,
+        first=first,
+    )

@@ -98,6 +98,14 @@ def sym_damped(p):
     return qs, vs, t, L, None, [-p["b"] * vs[0]]
 
 
+def sym_cart_pole(p):
+    # Cart m_c at x, bob m_p at (x + l sin φ, −l cos φ); no input (u = None): unforced.
+    (x, f), (xd, fd), t = _coords(2)
+    mc, mp, l, g = p["mc"], p["mp"], p["l"], p["g"]
+    T = HALF * mc * xd**2 + HALF * mp * ((xd + l * sp.cos(f) * fd) ** 2 + (l * sp.sin(f) * fd) ** 2)
+    return (x, f), (xd, fd), t, T + mp * g * l * sp.cos(f), None, None
+
+
 def sym_double(p):
     # Seed: T₁ = ½ m₁ l₁² θ̇₁², T₂ = ½ m₂ [l₁² θ̇₁² + l₂² θ̇₂² + 2 l₁ l₂ cos(θ₁ − θ₂) θ̇₁ θ̇₂],
     # V = −m₁ g l₁ cos θ₁ − m₂ g (l₁ cos θ₁ + l₂ cos θ₂).
@@ -232,7 +240,7 @@ def sym_planar_quadrotor(p):
     return (x, z, th), (vx, vz, w), t, L, None, [-(f1 + f2) * sp.sin(th), (f1 + f2) * sp.cos(th), d * (f1 - f2)]
 
 
-def sym_cart_pole(p):
+def sym_cart_pole_multibody(p):
     # Cart M at x, uniform pole m, l at angle θ from the upright: centre (x + (l/2) sin θ, (l/2) cos θ).
     (x, th), (vx, w), t = _coords(2)
     M, m, l, g = p["M"], p["m"], p["l"], p["g"]
@@ -253,6 +261,7 @@ CASES = {
     ),
     "helium": (sym_helium, {"m": 1.1, "q": -0.9, "Q": 2.2}, {}),
     "plane_pendulum": (sym_plane, {"m": 1.3, "l": 0.7, "g": 9.5}, {}),
+    "cart_pole": (sym_cart_pole, {"mc": 1.3, "mp": 0.4, "l": 0.7, "g": 9.6}, {}),
     "damped_pendulum": (sym_damped, {"m": 1.3, "l": 0.7, "g": 9.5, "b": 0.4}, {}),
     "double_pendulum": (sym_double, {"m1": 1.3, "m2": 0.6, "l1": 1.1, "l2": 0.7, "g": 9.7}, {}),
     "sliding_pendulum": (sym_sliding, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
@@ -266,7 +275,7 @@ CASES = {
     "sliding_pendulum_cartesian": (sym_sliding_cartesian, {"m1": 1.7, "m2": 0.6, "l": 0.8, "g": 9.6}, {}),
     "planar_arm": (sym_planar_arm, {"m1": 1.2, "m2": 0.7, "l1": 0.9, "l2": 0.6, "g": 9.7, "b": 0.2}, {}),
     "planar_quadrotor": (sym_planar_quadrotor, {"m": 0.6, "J": 0.02, "d": 0.25, "g": 9.8, "f1": 3.1, "f2": 2.6}, {}),
-    "cart_pole_multibody": (sym_cart_pole, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
+    "cart_pole_multibody": (sym_cart_pole_multibody, {"M": 1.3, "m": 0.4, "l": 0.7, "g": 9.7, "F": 0.5}, {}),
     "driven_pendulum_cartesian": (
         sym_driven_cartesian,
         {"m1": 1.4, "m2": 0.7, "l": 0.9, "g": 9.6, "A": 0.3, "omega": 4.0},
@@ -422,6 +431,7 @@ GRID = {"dt": 1e-3, "steps": 300, "save_every": 30}
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_simulate_runs_with_both_methods(defaults, name):
     # Both integrators run from the defaults, keep constrained motion on C = 0, and agree with each other (explicit
     # RK4 against the implicit variational midpoint scheme) to the latter's O(dt²) accuracy.

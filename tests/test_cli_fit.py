@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.stats
 from PIL import Image
 from scipy.special import ellipj, ellipk
 
@@ -37,6 +38,7 @@ def data(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_fit_recovers_the_length_that_made_the_data(capsys, tmp_path, data):
     # The data were integrated with l = 1.3 and the fit starts from l = 1: g/l sets φ̈ = −(g/l) sin φ, so with g
     # fixed the fit must land on the generator's l. The JSON, the table and a rerun of the refitted model agree.
@@ -82,6 +84,7 @@ def test_fit_of_the_closed_form_pendulum_from_a_plain_npz(capsys, tmp_path):
     assert abs(_fitted("l", out) - l) < 1e-3
 
 
+@pytest.mark.slow
 def test_fit_with_the_damped_model_finds_no_friction(capsys, data):
     # Frictionless data fitted with m l² φ̈ + m g l sin φ = −b φ̇: the misfit vanishes only at b = 0, l = 1.3. The
     # file says another system made it, which is allowed but said on stderr.
@@ -92,6 +95,7 @@ def test_fit_with_the_damped_model_finds_no_friction(capsys, data):
     assert abs(_fitted("l", out) - 1.3) < 1e-3
 
 
+@pytest.mark.slow
 def test_only_g_over_l_is_identifiable_from_a_batch(capsys, tmp_path):
     # φ̈ = −(g/l) sin φ: three pendulums made with g = 3.7, l = 1.3, refitted with g kept at 9.81, give the same
     # g/l, so l = 1.3 · 9.81/3.7; the file's g differs from the fixed one, which is said on stderr.
@@ -176,11 +180,12 @@ def test_bad_fit_arguments_give_one_line_and_status_2(capsys, data, bad_files, a
     assert "Traceback" not in err and "fit: step" not in err
 
 
-def test_fit_table_has_stderr_and_flags_the_mass(capsys, data):
+def test_fit_table_has_stderr_and_flags_the_mass(capsys, data, tmp_path):
     # the plane pendulum's mass cancels from the motion (φ̈ = −(g/l) sin φ): fitting m and l together, the table's
     # ± column gives l a finite standard error and m "undetermined", and the library's warning names params['m']
     rc, out, err = cli(
         capsys, "fit", "plane_pendulum", "--data", data, "--fit", "l,m", "--param", "l=1.0", "--steps", 50,
+        "--out", out_json := tmp_path / "fit.json",
     )  # fmt: skip
     assert rc == 0, err
     assert "± stderr" in out
@@ -188,3 +193,15 @@ def test_fit_table_has_stderr_and_flags_the_mass(capsys, data):
     assert 0 < float(row_l) < 1e-3
     assert re.search(r"^m\s+\S+\s+\S+\s+undetermined", out, re.MULTILINE)
     assert "params['m']" in out + err
+    # the status column says which parameter the data determine; the JSON's 95 % interval is θ ∓ t_{0.975, ν}·stderr
+    # with SciPy's quantile
+    assert re.search(r"^l\s+\S+\s+\S+\s+\S+\s+\[\S+, \S+\]\s+determined", out, re.MULTILINE), out
+    record = json.loads(out_json.read_text())
+    lo, hi = record["interval95"]["l"]
+    q = scipy.stats.t.ppf(0.975, record["dof"])
+    np.testing.assert_allclose(
+        [lo, hi], record["fitted"]["l"] + q * np.array([-1, 1]) * record["stderr"]["l"], rtol=1e-12
+    )
+    assert record["identifiability"] == {"l": "determined", "m": "undetermined"} and record["converged"]
+    assert re.search(r"^m\s+\S+\s+\S+\s+undetermined\s+-\s+undetermined", out, re.MULTILINE)
+    assert re.search(r"^converged: the Gauss–Newton step left", out, re.MULTILINE)

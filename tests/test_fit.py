@@ -72,6 +72,7 @@ def rel_errors(params, keys=("m2", "l2")):
     return {k: abs(float(params[k]) / TRUE[k] - 1) for k in keys}
 
 
+@pytest.mark.slow
 def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     # 3 s of a double pendulum, 301 samples, σ = 1e-3 on q and q̇: m2 and l2 from 25% off to within 1%.
     # Levenberg–Marquardt (the default for two parameters) and Gauss–Newton reach the minimum L-BFGS reaches, in
@@ -86,14 +87,16 @@ def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     assert set(res.grad_norm) == {"m2", "l2"} and res.wall_time > 0
     assert res.initial_states.q.shape == (30, 2)
     lbfgs = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True, optimizer="lbfgs")
-    assert lbfgs.steps == 40 and lbfgs.jacobian is None
-    assert res.loss <= lbfgs.loss * (1 + 1e-9)
-    for key, err in rel_errors(res.params).items():
-        assert err <= rel_errors(lbfgs.params)[key] + 1e-7
+    assert lbfgs.steps == 40 and lbfgs.jacobian == "fwd"  # the Jacobian at the returned point, for every optimizer
+    # LM stops within gtol = 0.01 standard errors of the minimum: no further than that from where L-BFGS ends
+    assert res.loss <= lbfgs.loss * (1 + 1e-6)
+    for key in ("m2", "l2"):
+        assert abs(float(res.params[key]) - float(lbfgs.params[key])) < 0.05 * float(res.stderr[key])
     # the Gauss–Newton uncertainty is the same whichever optimizer found the minimum
     np.testing.assert_allclose(lbfgs.covariance, res.covariance, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_recovers_from_several_chaotic_trajectories_at_once():
     # three high-energy (chaotic) runs stacked on a leading axis; multiple shooting keeps the loss smooth
     y0s = [[2.0, 2.5, 0.0, 0.0], [2.5, -1.0, 0.0, 1.0], [3.0, 0.5, -1.0, 0.0]]
@@ -108,6 +111,7 @@ def test_recovers_from_several_chaotic_trajectories_at_once():
     assert res.initial_states.q.shape == (3, 30, 2)
 
 
+@pytest.mark.slow
 def test_unobserved_velocities_are_fitted():
     # q only (σ = 1e-3): the windows' initial states become parameters, started from finite differences
     t, q, _ = measure(double_pendulum_rhs(TRUE), [1.2, -0.6, 0.0, 0.0], 3.0, 0.01, 1e-3, seed=1)
@@ -148,6 +152,7 @@ def test_damping_force_and_mass_together():
     assert abs(float(res.params["c"]) / true_c - 1) < 0.02
 
 
+@pytest.mark.slow
 def test_neural_network_potential_term():
     # L = ½ẋ² − ½ k x² − NN(x) with a small tanh MLP in plain jnp learns the quartic part of V = ½x² + ½x⁴
     t = np.arange(201) * 0.02
@@ -293,7 +298,7 @@ def test_warns_when_the_loss_ignores_parameters():
         jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": 2.0}), {"k": 1.5}, obs, dt=0.05, steps=2)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5}, obs, dt=0.05, steps=2)
+        jl.fit(lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]}), {"k": 1.5}, obs, dt=0.05, steps=50)
 
 
 def test_bad_inputs():
@@ -348,11 +353,13 @@ def test_covariance_matches_the_closed_form_gauss_newton_estimate():
     assert abs(k - k_true) < 3 * np.sqrt(var) and res.unidentified == ()
 
 
-def test_stderr_coverage_over_100_noise_seeds():
-    # 100 damped oscillators q̈ = −k q − c q̇ with their own (k, c) and their own noise (σ = 0.01), fitted together
-    # as one 100-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
-    # (with σ² pooled), and one compiled fit stands for 100. Data: SciPy DOP853 at rtol 1e-12.
-    P, sigma = 100, 0.01
+@pytest.mark.slow
+def test_stderr_coverage_over_noise_seeds():
+    # 24 damped oscillators q̈ = −k q − c q̇ with their own (k, c) and their own noise (σ = 0.01), fitted together
+    # as one 24-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
+    # (with σ² pooled), and one compiled fit stands for 24. Data: SciPy DOP853 at rtol 1e-12. The same study over
+    # 100 seeds and more, with tighter bands: benchmarks/bench_stderr_coverage.py.
+    P, sigma = 24, 0.01
     rng = np.random.default_rng(11)
     k_true, c_true = rng.uniform(1.5, 2.5, P), rng.uniform(0.2, 0.4, P)
     t = np.arange(31) * 0.1
@@ -390,8 +397,9 @@ def test_stderr_coverage_over_100_noise_seeds():
         ]
     )
     within3 = [int(np.sum(np.abs(zi) < 3)) for zi in (z[:P], z[P:])]
-    assert min(within3) >= 95, within3
-    assert 0.55 <= np.mean(np.abs(z) < 1) <= 0.80, np.mean(np.abs(z) < 1)  # nominal 68%
+    assert min(within3) >= P - 1, within3  # nominal 99.7%: at most one of P outside 3σ
+    # nominal 68%, ±3 binomial standard deviations over 2P values: fails for stderr off by about 1.6× either way
+    assert 0.48 <= np.mean(np.abs(z) < 1) <= 0.88, np.mean(np.abs(z) < 1)
 
 
 def test_plane_pendulum_mass_is_flagged_unidentifiable():
@@ -421,3 +429,40 @@ def test_a_scale_common_to_all_of_L_is_flagged():
         res = jl.fit(lambda p: Partial(oscillator, p), {"m": 1.0, "k": 1.5}, obs, dt=0.05, positive=True)
     assert np.isinf(res.stderr["m"]) and np.isinf(res.stderr["k"])
     assert abs(float(res.params["k"]) / float(res.params["m"]) - 2.0) < 1e-3  # the ratio is determined
+
+
+def test_schur_complement_step_equals_the_dense_solve():
+    # the structured Levenberg–Marquardt step (each window's state eliminated onto the parameters) against a dense
+    # solve of (JᵀJ + λD) δ = −Jᵀr with the block-arrowhead J assembled in NumPy
+    from jaxlagrange._fit_solve import Linear, normal_step
+
+    rng = np.random.default_rng(0)
+    W, m, k, d = 6, 9, 3, 4
+    X, Z, r = rng.standard_normal((W, m, k)), rng.standard_normal((W, m, d)), rng.standard_normal((W, m))
+    Dx, Ds, lam = rng.uniform(0.5, 2, k), rng.uniform(0.5, 2, (W, d)), 0.3
+    J = np.zeros((W * m, k + W * d))
+    for j in range(W):
+        J[j * m : (j + 1) * m, :k] = X[j]
+        J[j * m : (j + 1) * m, k + j * d : k + (j + 1) * d] = Z[j]
+    D = np.concatenate([Dx, Ds.ravel()])
+    dense = np.linalg.solve(J.T @ J + lam * np.diag(D), -J.T @ r.ravel())
+    dx, ds, Jd = normal_step(
+        Linear(jnp.asarray(r), jnp.asarray(X), jnp.asarray(Z)), lam, jnp.asarray(Dx), jnp.asarray(Ds)
+    )
+    np.testing.assert_allclose(np.concatenate([dx, np.ravel(ds)]), dense, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.ravel(Jd), J @ dense, rtol=1e-9, atol=1e-12)
+
+
+def test_optimistix_instance_and_tolerances():
+    # an optimistix solver instance runs on the flattened residuals (dense), and the result is judged by the same
+    # criterion as every other optimizer; tolerances= tightens it
+    import optimistix as optx
+
+    obs = oscillator_data()
+    model = lambda p: Partial(oscillator, {"m": 1.0, "k": p["k"]})
+    res = jl.fit(model, {"k": 1.8}, obs, dt=0.05, steps=50, optimizer=optx.LevenbergMarquardt(rtol=1e-10, atol=1e-12))
+    assert res.optimizer == "LevenbergMarquardt" and res.converged and abs(float(res.params["k"]) - 2.0) < 1e-4
+    tight = jl.fit(model, {"k": 1.8}, obs, dt=0.05, tolerances={"gtol": 1e-6})
+    assert tight.converged and tight.convergence.gtol == 1e-6
+    with pytest.raises(ValueError, match="tolerances must be a dict"):
+        jl.fit(model, {"k": 1.8}, obs, dt=0.05, tolerances={"rtol": 1.0})
