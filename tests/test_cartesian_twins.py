@@ -60,6 +60,7 @@ def points_and_velocities(system, traj):
 
 
 @pytest.mark.parametrize("key", sorted(TWINS))
+@pytest.mark.slow
 def test_cartesian_twin_reproduces_generalized_coordinates(runs, key):
     # Same physics two ways: the multiplier system's points and velocities equal those of the solved-constraint
     # system (angles mapped to positions by q = F(s, t)) at equal times, to 1e-8.

@@ -122,6 +122,7 @@ def dp_functions():
 
 
 @pytest.mark.parametrize("method", METHODS)
+@pytest.mark.slow
 def test_grad_params_state_t0_match_finite_differences(method, dp_functions):
     # reverse mode through the integrator = derivative of the discrete flow, as central differences see it
     f, g = dp_functions[method]

@@ -82,6 +82,7 @@ def test_variational_energy_bounded_over_1e5_steps():
 
 
 @pytest.mark.parametrize("order", [2, 4, 6])
+@pytest.mark.slow
 def test_variational_map_is_symplectic(order):
     # The one-step map (q, p) → (q', p') preserves the canonical 2-form: Dφᵀ Ω Dφ = Ω (the compositions of order
     # 4 and 6 too).
