@@ -400,3 +400,18 @@ def test_forward_mode_derivative_rule_agrees_with_plain_autodiff(robots):
     M1 = jax.jit(jax.hessian(with_rule, 3))(theta, model.gravity, q, v)
     M2 = jax.jit(jax.hessian(plain, 3))(theta, model.gravity, q, v)
     np.testing.assert_allclose(M1, M2, rtol=1e-12, atol=1e-12)
+
+
+def test_actuated_joints_take_the_controls_input(robots):
+    # with_actuators: Q(q, q̇, t, u) = −d q̇ + S u, so the input matrix of the linearization about the hanging rest
+    # state is B = [0; M⁻¹ S] (state_space with x = (q, q̇)), here with only the elbow (second joint) driven.
+    robot = robots["double_pendulum"].with_actuators(["joint2"])
+    q = jnp.zeros(2)
+    Q = robot.forces(q, jnp.array([1.0, 2.0]), 0.0, jnp.array([0.7]))
+    np.testing.assert_allclose(Q, -np.asarray(robot.damping) * np.array([1.0, 2.0]) + np.array([0.0, 0.7]))
+    _, Bm = jl.state_space(robot, q, jnp.zeros(2), jnp.zeros(1))
+    M = np.asarray(jl.mass_matrix(robot.lagrangian)(q, jnp.zeros(2), 0.0))
+    np.testing.assert_allclose(Bm[2:, 0], np.linalg.solve(M, [0.0, 1.0]), rtol=1e-10)
+    np.testing.assert_allclose(Bm[:2], 0.0, atol=1e-14)
+    with pytest.raises(ValueError, match="no coordinate"):
+        robots["double_pendulum"].with_actuators(["elbow"])

@@ -327,6 +327,21 @@ class JointForces:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class ActuatedJointForces:
+    """``Q(q, q̇, t, u) = −d ⊙ q̇ + S u``: the damping and the inputs ``u (k,)`` of ``simulate(..., controls=U)``,
+    one per actuated coordinate (``S`` the static ``(n, k)`` selection: column ``j`` is coordinate
+    ``actuated[j]``); torques on angles, forces on lengths."""
+
+    damping: Any
+    actuated: tuple = dataclasses.field(metadata={"static": True})
+
+    def __call__(self, q, qdot, t, u):
+        Q = -jnp.asarray(self.damping, dtype=qdot.dtype) * qdot
+        return Q.at[np.asarray(self.actuated, dtype=int)].add(jnp.asarray(u, dtype=qdot.dtype))
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class TreeConstraints:
     """The holonomic constraints of a tree: ``|quat|² − 1 = 0`` per free joint, then the loop closures
     ``loops`` (``_loops.LoopClosure``), stacked into ``C(q, t) -> (m,)``."""
@@ -397,6 +412,16 @@ class Robot(System):
     def with_inputs(self, inputs: Callable | None) -> Robot:
         """The same robot with joint inputs ``τ(q, q̇, t) -> (n,)`` added to the damping forces."""
         return dataclasses.replace(self, forces=dataclasses.replace(self.forces, inputs=inputs))
+
+    def with_actuators(self, joints=None) -> Robot:
+        """The same robot driven by ``simulate(..., controls=U)``: its forces become ``Q(q, q̇, t, u) = −d q̇ + S u``,
+        ``u`` one input per joint named in ``joints`` (default: every coordinate, in ``coords`` order)."""
+        names = self.coords if joints is None else tuple(joints)
+        unknown = [j for j in names if j not in self.coords]
+        if unknown:
+            raise ValueError(f"with_actuators: no coordinate named {unknown}; the coordinates are {self.coords}")
+        index = tuple(self.coords.index(j) for j in names)
+        return dataclasses.replace(self, forces=ActuatedJointForces(self.forces.damping, index))
 
     def with_damping(self, damping) -> Robot:
         """The same robot with viscous joint damping ``d`` (a scalar or ``(n,)``): the forces ``−d ⊙ q̇``."""
