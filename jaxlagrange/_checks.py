@@ -63,7 +63,8 @@ MAX_STEPS = 2**31 - 2
 def check_time_grid(t0, dt, steps: int, dtype) -> None:
     """The times ``t0 + k dt`` must advance by about ``dt`` in ``dtype``: where ``|t|`` is so large that its
     spacing exceeds ``dt / 2`` (``t0 = 1e20``, ``dt = 0.1``: ``t0 + dt`` rounds to ``t0``), the steps would see
-    times off by more than half a step (a long float32 run's times, off by a few percent of ``dt``, pass). And ``steps`` must fit the loop's int32 step counter."""
+    times off by more than half a step (a long float32 run's times, off by a few percent of ``dt``, pass). And
+    ``steps`` must fit the loop's int32 step counter."""
     if steps > MAX_STEPS:
         raise ValueError(f"steps = {steps} is more than the {MAX_STEPS} steps one simulate call counts (int32)")
     if is_tracer(t0, dt):

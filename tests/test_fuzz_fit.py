@@ -3,7 +3,6 @@ written, with the clear ValueError or the correct result. They failed when writt
 under way, so _fit.py was left alone here)."""
 
 import os
-import resource
 import subprocess
 import sys
 import warnings
@@ -80,7 +79,8 @@ def test_fit_memory_does_not_grow_with_the_steps_cap():
 
 
 def test_cli_fit_with_a_huge_steps_cap_finishes(tmp_path):
-    # `jaxlagrange fit … --steps 100000000000` (1e11) hung (the history preallocated); a fit that converges stops by itself
+    # `jaxlagrange fit … --steps 100000000000` (1e11) hung (the history preallocated); a fit that converges stops
+    # by itself
     data = tmp_path / "run.npz"
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
     run = [sys.executable, "-m", "jaxlagrange"]

@@ -57,8 +57,9 @@ class Variational(AbstractIntegrator):
     step that lands on ``C = 0``. The order-4 and order-6 steps cost 3× and 9× the midpoint step.
 
     A step is flagged (``ok = False``) when the last Newton correction of some coordinate is still above ``√ε``
-    relative to that coordinate's displacement scale ``|qᵢ| + h|q̇ᵢ|`` (the iteration did not converge: ``dt`` too large for the system's
-    time scales, or a mass matrix turning singular); ``simulate`` also flags saved states off ``C = 0``.
+    relative to that coordinate's displacement scale ``|qᵢ| + h|q̇ᵢ|`` (the iteration did not converge: ``dt`` too
+    large for the system's time scales, or a mass matrix turning singular); ``simulate`` also flags saved states off
+    ``C = 0``.
     """
 
     order: int = 2
