@@ -10,14 +10,15 @@ choice                            rule (and why)
 ================================  ==================================================================================
 ``route``: ``"entries"`` or       ``"entries"`` (``_entries``: scalar entries, one fused loop) when ``n ≤ 6`` and the
 ``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, except
-                                  in reverse mode for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or
-                                  forces look up an array by a traced index (``lookup``); else ``"arrays"``. The
-                                  transposed lookup is slow on entries: the swing-up gradient (one trajectory, a
-                                  torque looked up by ``t`` in 50 knots, 300 steps) ran 20.6 ms on entries against
-                                  3.2 ms on arrays, while without a lookup entries win (a smooth torque, 1000
-                                  steps: 18.8 against 32 ms, compile 3.2 against 5.9 s; ``controls=``: 6.3 against
-                                  17.8 ms). From 64 trajectories on, entries with the polynomials (at 4096 4× faster
-                                  than arrays under ``grad``).
+                                  for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or forces look up an
+                                  array by a traced index (``lookup``); else ``"arrays"``. A lookup is slow on
+                                  entries: the swing-up gradient (one trajectory, a torque looked up by ``t`` in 50
+                                  knots, 300 steps) ran 20.6 ms on entries against 3.2 ms on arrays, and the
+                                  forward run (3000 steps) compiled in 2.8 against 1.9 CPU-s. Without a lookup
+                                  entries win under ``grad`` too (a smooth torque, 1000 steps: 18.8 against 32 ms,
+                                  compile 3.2 against 5.9 CPU-s; ``controls=``: 6.3 against 17.8 ms). From 16
+                                  trajectories on, entries with the polynomials (at 4096, 4× faster than arrays
+                                  under ``grad``).
 ``fast_math`` (``None``)          on when the backend is a CPU, the dtype has the polynomial path, ``L`` or the
                                   forces call ``sin``/``cos``, the route is ``"entries"``, the run is not under an
                                   outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths),
@@ -114,7 +115,7 @@ def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route
     table decides), ``route`` forces ``"entries"`` or ``"arrays"`` (benchmarks and tests)."""
     if route is None:
         # asked for, the polynomials bring their route along (they exist on the entry route only)
-        one = w.reverse and w.lookup and w.batch < _FAST_MIN_BATCH and fast_math is not True
+        one = w.lookup and w.batch < _FAST_MIN_BATCH and fast_math is not True
         route = "entries" if entries_fit(w.n, w.size) and not one else "arrays"
     if fast_math is None:
         fast_math = w.fast_dtype and not w.batched and w.batch >= _FAST_MIN_BATCH

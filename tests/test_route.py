@@ -115,3 +115,9 @@ def test_simulate_asks_the_table_with_the_transform_it_runs_under(monkeypatch):
     jax.jacfwd(final)(1.0)
     jax.vmap(final)(jnp.array([1.0, 2.0]))
     assert [(w.reverse, w.batched) for w in seen] == [(False, False), (True, False), (False, False), (False, True)]
+
+
+def test_a_table_looked_up_by_t_takes_arrays_for_a_small_batch_only():
+    assert decide(Workload(batch=1, steps=3000, save_every=1, lookup=True, **DP)).route == "arrays"
+    r = decide(Workload(batch=64, steps=1000, save_every=1, lookup=True, **DP))
+    assert (r.route, r.fast_math) == ("entries", True)
