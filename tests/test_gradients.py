@@ -134,6 +134,7 @@ def test_grad_params_state_t0_match_finite_differences(method, dp_functions):
 
 
 @pytest.mark.parametrize("method", METHODS)
+@pytest.mark.slow
 def test_grad_constrained_matches_finite_differences(method):
     # the multiplier-constrained Cartesian pendulum: parameters of L, of the constraint, of the initial state, and t0
     f = jax.jit(Partial(cp_loss, method))
