@@ -21,12 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 # Names documented ahead of their landing (this round's contract). Remove an entry once its name is on main.
-PENDING = (
-    "jaxlagrange.multibody",
-    "jaxlagrange.state_space",
-    "jaxlagrange.poincare_section",
-    "jaxlagrange.IdentifiabilityWarning",
-)
+PENDING: tuple[str, ...] = ()
 
 _CLI = re.compile(r"^<!-- cli-help(?:: (?P<command>[\w-]+))? -->$", re.M)
 _INCLUDE = re.compile(r"^<!-- include: (?P<path>\S+) -->$", re.M)
