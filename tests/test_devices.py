@@ -1,6 +1,6 @@
-"""``jl.simulate`` splits a batch over several local devices: the per-trajectory results are bitwise those of one
-device (each device runs the same per-element program), with padding for a batch the device count does not
-divide, constraints and failure flags included. Run in a subprocess, since the device count is fixed at start-up."""
+"""``jl.simulate`` splits a batch over several local devices: the per-trajectory results are those of one device
+(each device runs the same per-element program; bitwise on the fast loop, to rounding on the (B, n) layout), with
+padding for a batch the device count does not divide, constraints and failure flags included. Run in a subprocess, since the device count is fixed at start-up."""
 
 import subprocess
 import sys
@@ -36,7 +36,11 @@ SCRIPT = textwrap.dedent(
     one = jl.simulate(pc, qs, jnp.zeros_like(qs), dt=1e-2, steps=30, devices=False)
     auto = jl.simulate(pc, qs, jnp.zeros_like(qs), dt=1e-2, steps=30)  # 40 ≥ 16 per device: split by default
     assert len(auto.q.sharding.device_set) == 2
-    assert bool(jnp.all(one.q == auto.q)) and bool(jnp.all(one.multipliers == auto.multipliers))
+    # the Cartesian pendulum takes the scalar-entry route on the (B, n) layout, which XLA vectorizes differently for
+    # 40 and for 20 rows (last-bit differences); its split is the same computation to rounding, not bitwise
+    assert float(jnp.abs(one.q - auto.q).max()) <= 1e-14 * float(jnp.abs(one.q).max())
+    lam = float(jnp.abs(one.multipliers).max())
+    assert float(jnp.abs(one.multipliers - auto.multipliers).max()) <= 1e-13 * lam
 
     stiff = lambda q, v, t: 0.5 * v @ v - 0.5e6 * q @ q
     x0 = jnp.array([[0.0], [1.0], [0.0], [2.0]])
