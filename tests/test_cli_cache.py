@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 def _run(tmp_path, *extra):
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp_path / "xdg")}
@@ -21,6 +23,7 @@ def _entries(tmp_path) -> set:
     return set(os.listdir(folder)) if folder.is_dir() else set()
 
 
+@pytest.mark.slow
 def test_second_run_finds_its_programs_in_the_cache(tmp_path):
     _run(tmp_path, "--no-compile-cache")
     assert _entries(tmp_path) == set()  # switched off: nothing written

@@ -39,6 +39,7 @@ def test_out_of_range_argument_is_redone_exactly():
     np.testing.assert_array_equal(np.asarray(fast.q), np.asarray(exact.q))
 
 
+@pytest.mark.slow
 def test_trajectory_does_not_depend_on_batch_size():
     # each trajectory's bits are the same whether it runs alone, in a batch of 19 or of 48
     q0, v0 = _states(48)
@@ -48,6 +49,7 @@ def test_trajectory_does_not_depend_on_batch_size():
         np.testing.assert_array_equal(np.asarray(tr.q), np.asarray(ref.q[:B]))
 
 
+@pytest.mark.slow
 def test_gradient_through_the_fast_loop():
     # reverse mode through the cond-guarded fast step, against central differences
     def f(l2):

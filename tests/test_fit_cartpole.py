@@ -103,6 +103,7 @@ def test_chirp_driven_cart_pole_default_fit():
     np.testing.assert_allclose(C[2, 3], res.covariance[2, 3] / np.sqrt(res.covariance[2, 2] * res.covariance[3, 3]))
 
 
+@pytest.mark.slow
 def test_truncated_fit_is_not_converged_and_warns():
     # 15 L-BFGS steps are far from the optimum: converged is False, with a warning that gives the criterion and
     # points at this file; the standard errors are flagged as computed away from an optimum

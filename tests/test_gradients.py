@@ -187,6 +187,7 @@ def test_vmap_of_grad_equals_grad_of_vmap():
         np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("save_every", [1, 293])
 def test_checkpointing_changes_memory_not_gradients(save_every):
     # checkpointed reverse mode recomputes the same forward pass: gradients agree to rounding for every plan

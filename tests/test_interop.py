@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+import pytest
 from jax.tree_util import Partial
 from scipy.integrate import solve_ivp
 from scipy.special import ellipk
@@ -70,6 +71,7 @@ def test_event_finds_the_quarter_period():
     np.testing.assert_allclose(sol.ys[0][-1], [0.0], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_gradient_through_diffeqsolve_matches_finite_differences():
     # d φ(t₁)/d l through diffrax's checkpointed adjoint, with l a data leaf of a Partial Lagrangian
     def lagrangian(l, q, v, t):

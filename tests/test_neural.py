@@ -114,6 +114,7 @@ def test_structured_model_trains_on_accelerations_with_optax():
     assert float(loss(params)) < 0.1 * first, (first, float(loss(params)))
 
 
+@pytest.mark.slow
 def test_structured_model_trains_with_fit_on_trajectories():
     # jl.fit takes the parameter pytree as it is: a harmonic oscillator (ẍ = −2x, SciPy DOP853) from trajectories
     t = np.arange(41) * 0.05

@@ -83,6 +83,7 @@ def test_every_route_gives_the_same_trajectory(route, fast_math, monkeypatch):
     np.testing.assert_allclose(tr.q, ref.q, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_every_reverse_plan_gives_the_same_gradient():
     # the default (arrays, each step recomputed in a flat scan) against central differences, and the other plans
     # (√ segments, every step stored) against it (the polynomials under grad: tests/test_fast_loop.py)

@@ -55,6 +55,7 @@ def test_simulate_closure():
     check_all(f, 0.8, XS)
 
 
+@pytest.mark.slow
 def test_simulate_closure_constrained_and_forces():
     # a constraint and a damping force that both close over the traced value
     def f(R):
@@ -67,6 +68,7 @@ def test_simulate_closure_constrained_and_forces():
     check_all(f, 1.1, XS)
 
 
+@pytest.mark.slow
 def test_accelerations_multipliers_constraint_forces_closure():
     def acc(R):
         return jl.accelerations(pendulum(R))(jnp.array([0.4]), jnp.array([0.2]), 0.0)[0]
@@ -95,6 +97,7 @@ def test_project_closure():
     check_all(f, 1.1, XS)
 
 
+@pytest.mark.slow
 def test_lyapunov_closure():
     def f(R):
         return jl.lyapunov_exponent(pendulum(R), jnp.array([0.5]), jnp.array([0.0]), dt=1e-2, steps=20)

@@ -64,6 +64,7 @@ def test_measured_order(order, dts, tol):
     assert abs(slope - order) < tol
 
 
+@pytest.mark.slow
 def test_constrained_order_4():
     # the plane pendulum held by a rod in Cartesian coordinates, against the same pendulum by angle (DOP853):
     # every substep lands on the rod, and the composition still has order 4
