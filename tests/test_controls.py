@@ -186,6 +186,7 @@ def test_mismatched_forces_and_bad_controls_are_refused():
         jl.simulate(double_pendulum, Q0, V0, forces=lambda q, v, t, u: u, controls=np.zeros((50, 3)), **kw)
 
 
+@pytest.mark.slow
 def test_save_from_keeps_the_tail_of_the_full_run():
     # saving from t_s is the full run sliced at the first grid time ≥ t_s, then every save_every steps
     full = jl.simulate(double_pendulum, Q0, V0, dt=0.05, steps=60, fast_math=False)
@@ -250,6 +251,7 @@ print("OK")
 """
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_per_trajectory_controls_split_over_two_devices_bitwise():
     # the controls' batch axis is split with the states (shard_map): the same results as on one device

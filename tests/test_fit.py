@@ -197,6 +197,7 @@ def oscillator_data(k=2.0, m=1.0, n=101, dt=0.05):
     return jl.Trajectory(jnp.asarray(t), jnp.asarray(np.cos(w * t))[:, None], jnp.asarray(-w * np.sin(w * t))[:, None])
 
 
+@pytest.mark.slow
 def test_compiles_once_and_reports_progress(capsys):
     # the model is traced a fixed number of times per fit, however many optimizer steps and progress chunks
     calls = {"n": 0}

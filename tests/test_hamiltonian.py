@@ -73,6 +73,7 @@ def test_relativistic_particle(scale):
         assert bool(jnp.all(jnp.isnan(jl.velocities(L, max_steps=2)(qs[0], ps[0], 0.0))))
 
 
+@pytest.mark.slow
 def test_relativistic_derivatives_are_exact():
     # derivatives through the Newton solve: ∂H/∂p = q̇ = p c²/E, the derivative in a parameter of L,
     # ∂H/∂m = m c⁴/E, and the Hessian ∂²H/∂p² = (c²/E)(I − c² p pᵀ/E²)

@@ -139,6 +139,7 @@ def test_structured_model_trains_with_fit_on_trajectories():
     np.testing.assert_allclose(acc, -2.0 * xs, atol=0.2)
 
 
+@pytest.mark.slow
 def test_mlp_accelerations_with_pinv_match_the_lnn_formula():
     # a random MLP Lagrangian (4 → 128 → 128 → 1, softplus) has an indefinite ∂²L/∂q̇²: the engine's least-squares
     # solve (solver="pinv") gives the LNN paper's accelerations, finite at every state

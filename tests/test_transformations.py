@@ -105,6 +105,7 @@ def test_lyapunov_closure():
     check_all(f, 0.9, XS)
 
 
+@pytest.mark.slow
 def test_sweep_closure():
     # the swept model closes over an outer traced value too
     def f(R):
