@@ -1,7 +1,9 @@
 """``jl.fit`` recovers parameters from data made independently (SciPy ``solve_ivp`` of hand-derived equations of
 motion, plus noise), compiles once, reports progress, and rejects bad input."""
 
+import sys
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -362,43 +364,15 @@ def test_stderr_coverage_over_noise_seeds():
     # as one 24-coordinate system: the Jacobian is block diagonal, so each block is the fit of one noise seed
     # (with σ² pooled), and one compiled fit stands for 24. Data: SciPy DOP853 at rtol 1e-12. The same study over
     # 100 seeds and more, with tighter bands: benchmarks/bench_stderr_coverage.py.
-    P, sigma = 24, 0.01
-    rng = np.random.default_rng(11)
-    k_true, c_true = rng.uniform(1.5, 2.5, P), rng.uniform(0.2, 0.4, P)
-    t = np.arange(31) * 0.1
-    sol = solve_ivp(
-        lambda t, y: np.concatenate([y[P:], -k_true * y[:P] - c_true * y[P:]]),
-        (0.0, t[-1]),
-        np.concatenate([np.ones(P), np.zeros(P)]),
-        t_eval=t,
-        method="DOP853",
-        rtol=1e-12,
-        atol=1e-12,
-    )
-    y = sol.y.T + sigma * rng.standard_normal(sol.y.T.shape)
-    y[0] = sol.y.T[0]  # released from rest at a known displacement
-    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(y[:, :P]), jnp.asarray(y[:, P:]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from bench_stderr_coverage import coverage  # the study itself, one copy
 
-    def lagrangian(p, q, v, t):
-        return 0.5 * jnp.sum(v**2) - 0.5 * jnp.sum(p["k"] * q**2)
-
-    def damping(p, q, v, t):
-        return -p["c"] * v
-
-    def model(p):
-        return jl.System(Partial(lagrangian, p), forces=Partial(damping, p))
-
-    p0 = {"k": jnp.full(P, 2.0), "c": jnp.full(P, 0.3)}
-    res = jl.fit(model, p0, obs, dt=0.1, window=None, optimizer="levenberg_marquardt", steps=30)
+    P = 24
+    res, z_k, z_c = coverage(P)
     assert res.converged and res.covariance.shape == (2 * P, 2 * P)
     # flattened order: tree_leaves of {"c", "k"}, so c first
     np.testing.assert_allclose(np.sqrt(np.diag(res.covariance))[:P], res.stderr["c"])
-    z = np.concatenate(
-        [
-            (np.asarray(res.params["k"]) - k_true) / res.stderr["k"],
-            (np.asarray(res.params["c"]) - c_true) / res.stderr["c"],
-        ]
-    )
+    z = np.concatenate([z_k, z_c])
     within3 = [int(np.sum(np.abs(zi) < 3)) for zi in (z[:P], z[P:])]
     assert min(within3) >= P - 1, within3  # nominal 99.7%: at most one of P outside 3σ
     # nominal 68%, ±3 binomial standard deviations over 2P values: fails for stderr off by about 1.6× either way
