@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ._entries import el_entries, shaped_like
 from ._linalg import solve, solve_entries
-from ._problem import Problem, as_time, make_problem
+from ._problem import Problem, as_time, make_problem, structured_terms
 
 
 def state_pair(name: str, q, qdot):
@@ -47,6 +47,9 @@ def mass(problem: Problem, q, qdot, t) -> jax.Array:
     problem = problem.routed(q, qdot, t)
     if problem.route == "entries":
         return _stack(el_entries(problem, q, qdot, t, mass_only=True)[0])
+    own = structured_terms(problem.lagrangian)
+    if own is not None:
+        return own(q, qdot, t)[0]
     grad_v = jax.grad(problem.lagrangian, argnums=1)
     return jax.jacfwd(grad_v, argnums=1)(q, qdot, t)
 
@@ -56,13 +59,18 @@ def el_terms(problem: Problem, q, qdot, t):
 
     On arrays: ``M`` is ``jacfwd`` of ``∂L/∂q̇`` in ``q̇`` alone, and the Coriolis and explicit-time term one ``jvp``
     of ``∂L/∂q̇`` along ``(q̇, 1)`` in ``(q, t)``. (Pushing all ``n + 1`` tangents through one ``linearize`` in
-    ``(q, q̇, t)`` costs more: ``n`` of them carry zero ``q``-tangents through the whole linear map.)
+    ``(q, q̇, t)`` costs more: ``n`` of them carry zero ``q``-tangents through the whole linear map.) A Lagrangian
+    that carries its own terms (``_problem.structured_terms``: a kinematic tree's Newton–Euler pass) gives them.
     """
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
     if problem.route == "entries":
         M, f = el_entries(problem, q, qdot, t)
         return _stack(M), jnp.stack(f)
+    own = structured_terms(problem.lagrangian)
+    if own is not None:
+        M, f = own(q, qdot, t)
+        return M, f + force(problem, q, qdot, t)
     L = problem.lagrangian
     grad_v = jax.grad(L, argnums=1)
     M = jax.jacfwd(grad_v, argnums=1)(q, qdot, t)

@@ -186,13 +186,24 @@ def _primitives(jaxpr) -> set:
     return out
 
 
+def structured_terms(L: Callable) -> Callable | None:
+    """The Lagrangian's own evaluation of its Euler–Lagrange terms, ``(q, q̇, t) -> (M, f)`` of ``M q̈ = f``
+    without forces, when it carries one (the attribute ``euler_lagrange_terms``: a ``jl.multibody`` tree's
+    Newton–Euler pass), else ``None``. A System is looked through to its ``lagrangian``. The engine then uses these
+    terms on the array route in place of autodiff of ``L``; ``L`` stays the definition (and what the variational
+    integrator and the energy differentiate)."""
+    while isinstance(L, System):
+        L = L.lagrangian
+    return getattr(L, "euler_lagrange_terms", None)
+
+
 def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]:
     """``(size, trig, lookup)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None``
     when ``n`` is too large for the entry route, untraced), whether ``L`` or the forces call ``sin`` or ``cos``,
     and whether they index an array by a traced value (``gather``, ``dynamic_slice``); what ``_route`` decides
-    from."""
-    if not fits_entries_size(q.shape[-1]):
-        return None, False, False
+    from. A Lagrangian with its own terms (``structured_terms``) is not traced: it takes the array route."""
+    if not fits_entries_size(q.shape[-1]) or structured_terms(problem.lagrangian) is not None:
+        return None, False, False  # the array route (own terms: nothing for the entry route to fuse)
     t = as_time(t, q)
     jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
     prims = _primitives(jaxpr)

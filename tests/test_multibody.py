@@ -415,3 +415,46 @@ def test_actuated_joints_take_the_controls_input(robots):
     np.testing.assert_allclose(Bm[:2], 0.0, atol=1e-14)
     with pytest.raises(ValueError, match="no coordinate"):
         robots["double_pendulum"].with_actuators(["elbow"])
+
+
+def _random_tree(rng):
+    """Seven links on random parents: revolute, prismatic, fixed and continuous joints, tilted origins and axes,
+    off-centre masses with full inertia tensors."""
+    links, joints = [mb.Link("base")], []
+    kinds = ("revolute", "prismatic", "fixed", "continuous")
+    for i in range(1, 8):
+        A = rng.normal(size=(3, 3))
+        links.append(mb.Link(f"l{i}", mass=rng.uniform(0.5, 2.0), com=0.2 * rng.normal(size=3),
+                             inertia=A @ A.T + 0.1 * np.eye(3)))  # fmt: skip
+        joints.append(mb.Joint(f"j{i}", kinds[i % 4], links[rng.integers(0, i)].name, f"l{i}",
+                               xyz=0.3 * rng.normal(size=3), rpy=rng.normal(size=3),
+                               axis=rng.normal(size=3) if i % 2 else (0.0, 0.0, 1.0)))  # fmt: skip
+    return mb.assemble(links, joints, gravity=(0.3, -1.0, -9.81))
+
+
+def test_newton_euler_terms_equal_autodiff_of_the_lagrangian(robots):
+    # The engine evaluates a tree's M q̈ = f by Newton–Euler (multibody/_recursive); L = T − V stays the definition:
+    # M = ∂²L/∂q̇², f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ by plain autodiff of Tree.lagrangian, to rounding, on the UR5 and a
+    # random tree with every non-free joint kind.
+    rng = np.random.default_rng(5)
+    for robot in (robots["ur5"], _random_tree(rng)):
+        tree, model = robot.tree, robot.model
+        theta = tuple(model.inertials[tree.links[i]] for i in tree.bodies)
+
+        def autodiff(q, v):
+            L = lambda q_, v_: tree.lagrangian(theta, model.gravity, q_, v_)  # noqa: E731
+            # forward over forward (reverse mode over this straight line of scalars compiles slowly on XLA:CPU)
+            p = jax.jacfwd(L, 1)
+            return jax.jacfwd(p, 1)(q, v), jax.jacfwd(L, 0)(q, v) - jax.jacfwd(p, 0)(q, v) @ v
+
+        assert model.euler_lagrange_terms is not None
+        for _ in range(3):
+            q, v = jnp.asarray(rng.normal(size=robot.n)), jnp.asarray(rng.normal(size=robot.n))
+            M1, f1 = jax.jit(model.euler_lagrange_terms)(q, v, 0.0)
+            M2, f2 = jax.jit(autodiff)(q, v)
+            np.testing.assert_allclose(M1, M2, rtol=0, atol=1e-12 * np.abs(M2).max())
+            np.testing.assert_allclose(f1, f2, rtol=0, atol=1e-12 * np.abs(f2).max())
+            # and the engine's public path takes them: the accelerations of the robot solve M q̈ = f − d q̇
+            a = jl.accelerations(robot)(q, v, 0.0)
+            np.testing.assert_allclose(M2 @ a, f2 - robot.damping * v, rtol=0, atol=1e-9 * np.abs(f2).max())
+    assert robots["double_pendulum_floating"].model.euler_lagrange_terms is None  # free joints: autodiff

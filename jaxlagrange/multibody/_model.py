@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._system import System
+from . import _recursive
 from ._spatial import (
     axis_rotation,
     axis_rotation_entries,
@@ -303,6 +304,19 @@ class Model:
     def __call__(self, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
         return _lagrangian(self.tree, theta, self.gravity, q, qdot)
+
+    @property
+    def euler_lagrange_terms(self) -> Callable | None:
+        """``(q, q̇, t) -> (M, f)`` of ``M q̈ = f`` (no forces) by Newton–Euler on the tree (``_recursive``), which
+        the engine uses in place of autodiff of ``L`` (the same terms, from one pass out and back per column);
+        ``None`` for a tree with a free joint, which autodiff handles."""
+        if not _recursive.supported(self.tree):
+            return None
+        return self._recursive_terms
+
+    def _recursive_terms(self, q, qdot, t):
+        theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
+        return _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot, t)
 
     def frames(self, q) -> list:
         """``[(R_i, p_i)]`` of every link, in ``tree.links`` order."""

@@ -182,3 +182,8 @@ def axis_rotation_entries(axis: tuple, c, s) -> tuple:
             row.append(e)
         rows.append(tuple(row))
     return tuple(rows)
+
+
+def matvec(R, x):
+    """``R x`` for a 3×3 ``R`` given as rows of entries."""
+    return tuple(ssum(smul(R[i][j], x[j]) for j in range(3)) for i in range(3))

@@ -1,0 +1,148 @@
+"""The Euler–Lagrange terms of a kinematic tree by the recursive Newton–Euler algorithm, on scalar entries.
+
+``Tree.lagrangian`` is the source of truth: ``L = T − V`` (``_model``), and ``M q̈ = f`` with ``M = ∂²L/∂q̇²``,
+``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇``. Autodiff of ``L`` gives both, but it differentiates the whole forward kinematics
+once per tangent: forming ``M`` takes ``n`` tangents through an O(N) program and ``f`` two more, and XLA:CPU
+recomputes the shared kinematics inside each consumer (measured: the xArm 7's ``(M, f)`` cost several times the
+sum of its parts). For a tree, Newton–Euler gives the same quantities from one pass out and one pass back:
+
+- the inverse dynamics ``τ(q̈) = M q̈ − f`` (every link's angular velocity ``ω``, angular acceleration ``α`` and
+  origin acceleration ``a`` outward, in the link's own frame, gravity as the root's acceleration ``−g``; then the
+  links' forces ``F = m a + α × h + ω × (ω × h)`` and moments ``N = I α + ω × (I ω) + h × a`` about their origins,
+  ``h = m c``, inward; the joint's ``τ = axis · N`` (angle) or ``axis · F`` (length));
+- so ``f = −τ(0)`` (velocities and gravity, no acceleration), and column ``k`` of ``M`` is ``τ(e_k)`` without
+  velocities or gravity (the unit-acceleration form of the composite-rigid-body algorithm: on scalar entries the
+  zeros of ``e_k`` fold away at trace time, so column ``k`` costs only the subtree of joint ``k`` and its path to
+  the root).
+
+``tests/test_multibody.py`` checks both against autodiff of ``Tree.lagrangian``. Free joints (quaternion
+coordinates with their regularizing term) are left to autodiff: ``supported`` says which trees this covers.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from ._spatial import (
+    axis_rotation_entries,
+    constant_matrix,
+    constant_vector,
+    matvec,
+    rmatvec,
+    sadd,
+    smul,
+    vadd,
+    vcross,
+    vdot,
+    vscale,
+)
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def supported(tree) -> bool:
+    """Whether the tree's joints are all revolute, continuous, prismatic or fixed (no free joint)."""
+    return all(kind in ("root", "revolute", "continuous", "prismatic", "fixed") for kind in tree.kinds)
+
+
+def _geometry(tree, q):
+    """Per link: ``(Ro, po, a, kind, k, Rj)``, the joint's constant origin, axis, kind, coordinate and the joint
+    rotation ``Rj`` (rows of entries; ``None`` unless the joint turns), so the sines and cosines are taken once."""
+    out = [None]
+    for i in range(1, len(tree.links)):
+        kind, k = tree.kinds[i], tree.starts[i]
+        a = constant_vector(tree.axes[i])
+        Rj = axis_rotation_entries(a, jnp.cos(q[k]), jnp.sin(q[k])) if kind in ("revolute", "continuous") else None
+        out.append((constant_matrix(tree.origins[i][0]), constant_vector(tree.origins[i][1]), a, kind, k, Rj))
+    return out
+
+
+def _inverse_dynamics(tree, geometry, theta, q, qdot, qddot, root_acc):
+    """``τ`` (a list of ``n`` entries, Python ``0.0`` where structurally zero) for joint rates ``qdot`` and
+    accelerations ``qddot`` given as entries (Python floats fold away), the root accelerating at ``root_acc``."""
+    nlinks = len(tree.links)
+    motion = [None] * nlinks
+    motion[0] = (_ZERO3, _ZERO3, root_acc)
+    for i in range(1, nlinks):
+        w, al, ac = motion[tree.parents[i]]
+        Ro, po, a, kind, k, Rj = geometry[i]
+        # through the constant origin: a rigid offset po, then the rotation Ro
+        ac = rmatvec(Ro, vadd(ac, vadd(vcross(al, po), vcross(w, vcross(w, po)))))
+        w, al = rmatvec(Ro, w), rmatvec(Ro, al)
+        if Rj is not None:
+            w, al, ac = rmatvec(Rj, w), rmatvec(Rj, al), rmatvec(Rj, ac)
+            rate = vscale(qdot[k], a)
+            # α = Rjᵀα' + ω' × a q̇ + a q̈ (the axis turns with the frame it is fixed in); then ω = Rjᵀω' + a q̇
+            al = vadd(al, vadd(vcross(w, rate), vscale(qddot[k], a)))
+            w = vadd(w, rate)
+        elif kind == "prismatic":
+            d, rate = vscale(q[k], a), vscale(qdot[k], a)
+            # the origin slides by d = a q along the axis: a += α × d + ω × (ω × d) + 2 ω × a q̇ + a q̈
+            ac = vadd(ac, vadd(vadd(vcross(al, d), vcross(w, vcross(w, d))),
+                               vadd(vscale(2.0, vcross(w, rate)), vscale(qddot[k], a))))
+        motion[i] = (w, al, ac)
+
+    force = [(_ZERO3, _ZERO3) for _ in range(nlinks)]
+    for j, i in enumerate(tree.bodies):
+        th = theta[j]
+        w, al, ac = motion[i]
+        m, h = th[0], (th[1], th[2], th[3])
+        I = ((th[4], th[5], th[7]), (th[5], th[6], th[8]), (th[7], th[8], th[9]))
+        F = vadd(vscale(m, ac), vadd(vcross(al, h), vcross(w, vcross(w, h))))
+        N = vadd(matvec(I, al), vadd(vcross(w, matvec(I, w)), vcross(h, ac)))
+        force[i] = (F, N)
+    tau = [0.0] * tree.n
+    for i in range(nlinks - 1, 0, -1):  # depth-first order: every child comes after its parent
+        F, N = force[i]
+        Ro, po, a, kind, k, Rj = geometry[i]
+        if kind in ("revolute", "continuous"):
+            tau[k] = vdot(a, N)
+        elif kind == "prismatic":
+            tau[k] = vdot(a, F)
+            N = vadd(N, vcross(vscale(q[k], a), F))  # moments moved from the slid origin back to the joint frame
+        if Rj is not None:
+            F, N = matvec(Rj, F), matvec(Rj, N)
+        F, N = matvec(Ro, F), matvec(Ro, N)
+        N = vadd(N, vcross(po, F))
+        Fp, Np = force[tree.parents[i]]
+        force[tree.parents[i]] = (vadd(Fp, F), vadd(Np, N))
+    return tau
+
+
+def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
+    """``(M, f)`` with ``M q̈ = f`` the tree's Euler–Lagrange equations without forces, as arrays (module
+    docstring); ``theta`` the moving links' standard parameters in ``tree.bodies`` order.
+
+    The entries are computed inside a ``lax.cond`` on ``t`` being finite (NaN otherwise) and stacked outside it.
+    Why: XLA:CPU fuses the whole straight-line program into the fusion that stacks its outputs, and there the
+    shared values are recomputed for every path to every output (the xArm 7's ``f`` alone: 4.3 ms per state
+    stacked, 1 µs returned as separate values). A conditional's outputs are materialized, so each entry is computed
+    once (``_motion._staged`` does the same for a whole evaluation of ``q̈``; ``lax.optimization_barrier`` does
+    not, XLA:CPU removes it before fusion). The predicate must be a runtime value for XLA to keep the conditional:
+    inside ``simulate`` and ``fit`` ``t`` is; a constant ``t`` under ``jit`` folds it away (same values, slower).
+    """
+    dtype = jnp.result_type(q)
+    n = tree.n
+    zeros = [0.0] * n
+    upper = [(j, k) for k in range(n) for j in range(k + 1)]
+
+    def entries():
+        th = [jnp.asarray(x, dtype=dtype) for x in theta]
+        g = jnp.asarray(gravity, dtype=dtype)
+        geometry = _geometry(tree, q)
+        bias = _inverse_dynamics(tree, geometry, th, q, [qdot[k] for k in range(n)], zeros, (-g[0], -g[1], -g[2]))
+        cols = [_inverse_dynamics(tree, geometry, th, q, zeros, [float(j == k) for j in range(n)], _ZERO3)
+                for k in range(n)]  # fmt: skip
+        # the upper triangle from column k, mirrored below: M exactly symmetric
+        return tuple(jnp.asarray(x, dtype=dtype) for x in [*bias, *(cols[k][j] for j, k in upper)])
+
+    def refuse():
+        return tuple(jnp.full((), jnp.nan, dtype) for _ in range(n + len(upper)))
+
+    out = jax.lax.cond(jnp.isfinite(t), entries, refuse)
+    f = -jnp.stack(out[:n])
+    rows = [[None] * n for _ in range(n)]
+    for (j, k), x in zip(upper, out[n:]):
+        rows[j][k] = rows[k][j] = x
+    return jnp.stack([jnp.stack(row) for row in rows]), f
