@@ -517,6 +517,39 @@ def test_ctrl_c_at_any_moment_is_interrupted_130(tmp_path, delay):
     assert time.monotonic() - sent < 10
 
 
+def _loaded(pid: int, library: str) -> bool:
+    with open(f"/proc/{pid}/maps") as f:
+        return library in f.read()
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see when jax starts loading")
+def test_ctrl_c_while_jax_is_imported_is_interrupted_130(tmp_path):
+    # Ctrl-C during `import jax` (about 1 s of the first 1.5 s of every command): the command's handlers must
+    # already be set, so the run ends with "interrupted", status 130 and no output file; it used to be swallowed and
+    # the 10-step run went on to write its file and exit 0 (issue 20, bug 10). The signal is sent the moment the
+    # process maps ml_dtypes' extension, whose loading takes most of jax's import (about 0.6 s): in the middle of
+    # `import jax` on a machine under any load, where a fixed delay (~0.2 s) would race the interpreter's start.
+    import signal
+    import time
+
+    out_file = tmp_path / "f.npz"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxlagrange", "run", f"{USER}:driven_oscillator", "--steps", "10", "--out",
+         str(out_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=tmp_path,
+    )  # fmt: skip
+    start = time.monotonic()
+    while not _loaded(proc.pid, "ml_dtypes"):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - start < 200
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1] == "jaxlagrange: interrupted" and "Traceback" not in err, err
+    assert os.listdir(tmp_path) == []  # neither the output nor a temporary file
+
+
 def test_a_write_error_is_one_line_and_leaves_nothing(capsys, monkeypatch, tmp_path):
     # The disk fills while --out is written: one line naming the file, exit 1, and no partial or hidden file.
     import errno

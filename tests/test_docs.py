@@ -48,7 +48,8 @@ def _public(module: types.ModuleType) -> list[str]:
     """The public names a module defines: its ``__all__``, else its non-underscore attributes that are defined in
     jaxlagrange (not imports such as ``Callable``, nor submodules)."""
     if hasattr(module, "__all__"):
-        return list(module.__all__)
+        # jaxlagrange's __all__ names its namespaces (jl.neural, jl.multibody) too: their names count one by one
+        return [name for name in module.__all__ if not isinstance(getattr(module, name), types.ModuleType)]
     names = []
     for name, obj in vars(module).items():
         if name.startswith("_") or isinstance(obj, types.ModuleType):

@@ -20,10 +20,8 @@ from __future__ import annotations
 import argparse
 import os
 
-from ._cache import cache_dir, enable_compile_cache
-from ._load import user_error
-from ._options import CLIError, Parser, system_options
-from ._output import STDERR, error
+# Only the signal module here: a Ctrl-C must end the command from its first moment, so main sets the handlers before
+# anything heavy imports (numpy, jax, the library; jaxlagrange/__init__.py is lazy for the same reason).
 from ._signals import exit_on_signals
 
 
@@ -33,6 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from . import fit, run, sweep
     from . import list as list_command
+    from ._cache import cache_dir
+    from ._options import Parser, system_options
 
     parser = Parser(prog="jaxlagrange", description="Differentiable Lagrangian mechanics in JAX.")
     parser.add_argument("--version", action="version", version=f"jaxlagrange {jl.__version__}")
@@ -61,6 +61,11 @@ def _one_device_per_core(jax) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the command line with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     with exit_on_signals():
+        from ._cache import enable_compile_cache
+        from ._load import user_error
+        from ._options import CLIError
+        from ._output import STDERR, error
+
         try:
             args = build_parser().parse_args(argv)
             import jax

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 
 _EXITS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
@@ -23,9 +24,12 @@ _exiting = threading.Lock()
 def _exit_now(signum: int) -> None:
     if not _exiting.acquire(blocking=False):  # the handler and the watcher both see the signal: one exits
         return
-    from .._io import discard_partial_writes
-
-    discard_partial_writes()
+    # No import here: the signal may come in the middle of an import (jax's, at the start of every command), where
+    # importing the writer could wait on that import or see it half done. A writer never imported has no file open.
+    io = sys.modules.get("jaxlagrange._io")
+    discard = getattr(io, "discard_partial_writes", None)
+    if discard is not None:
+        discard()
     with contextlib.suppress(OSError):
         # a new line first on a terminal, where a progress bar may be half drawn
         os.write(2, ("\n" if os.isatty(2) else "").encode() + f"jaxlagrange: {_EXITS[signum]}\n".encode())
