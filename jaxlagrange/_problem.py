@@ -34,6 +34,7 @@ import math
 from collections.abc import Callable
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 
 from ._route import entries_fit, fits_entries_size
