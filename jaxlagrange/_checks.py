@@ -21,7 +21,7 @@ import numpy as np
 
 from ._constraints import constraint_terms, constraint_tolerance, stacked_terms
 from ._dynamics import mass
-from ._problem import Problem
+from ._problem import Problem, call_forces
 from ._pytree import combine, is_tracer, partition
 
 
@@ -178,7 +178,7 @@ def _part(data, q, qdot, t, *, static, part):
     if part == "lagrangian":
         return problem.lagrangian(q, qdot, t)
     if part == "forces":
-        return problem.forces(q, qdot, t)
+        return call_forces(problem.forces, q, qdot, t)
     if part == "constraints":
         return jnp.asarray(problem.constraints(q, t))
     return jnp.asarray(problem.velocity_constraints(q, qdot, t))

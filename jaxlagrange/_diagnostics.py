@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._dynamics import energy, momenta
-from ._problem import make_problem
+from ._problem import call_forces, make_problem
 
 _PROBES = 5
 _RTOL = 1e-9
@@ -60,7 +60,7 @@ def conservation(L: Callable, q0, qdot0, *, constraints=None, forces=None, veloc
         Lq, Lv, Lt = jax.grad(L, argnums=(0, 1, 2))(q, v, t)
         out = {"L": L(q, v, t), "Lq": Lq, "Lv": Lv, "Lt": Lt}
         if Q is not None:
-            out["Q"] = jnp.asarray(Q(q, v, t), dtype)
+            out["Q"] = jnp.asarray(call_forces(Q, q, v, t), dtype)
         if C is not None:
             Cq, Ct = jax.jacfwd(C, argnums=(0, 1))(q, t)
             out.update(Cq=Cq, Ct=Ct, C=C(q, t))

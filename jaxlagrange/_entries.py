@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._problem import Problem
+from ._problem import Problem, call_forces
 from ._scalarize import scalarize
 
 
@@ -87,7 +87,7 @@ def el_entries(problem: Problem, q, qdot, t, *, mass_only: bool = False):
     f = [Lq[i] - dp[i] for i in range(n)]
     Q = problem.forces
     if Q is not None:
-        Qf = lambda a, b, c: jnp.asarray(Q(a, b, c), dtype=dtype)  # noqa: E731
+        Qf = lambda a, b, c: jnp.asarray(call_forces(Q, a, b, c), dtype=dtype)  # noqa: E731
         Qs = scalarize(Qf, example(q), example(qdot), t, fast_math=problem.fast_math)(qs, vs, t)[0]
         f = [f[i] + Qs[i] for i in range(n)]
     return M, f

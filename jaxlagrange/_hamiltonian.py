@@ -19,6 +19,7 @@ from ._checks import check_newton_options
 from ._dynamics import mass_matrix, momenta
 from ._linalg import lu_solve
 from ._newton import default_tol, newton, polish
+from ._problem import call_forces
 from ._pytree import combine, partition
 from ._system import System
 
@@ -63,7 +64,7 @@ def _legendre(data, q, p, t, *, static, what, tol, max_steps):
         return jnp.dot(p, v) - L(q, v, t)
     pdot = jax.grad(L, argnums=0)(q, v, t)
     if Q is not None:
-        pdot = pdot + jnp.asarray(Q(q, v, t), dtype=q.dtype)
+        pdot = pdot + jnp.asarray(call_forces(Q, q, v, t), dtype=q.dtype)
     return v, pdot
 
 

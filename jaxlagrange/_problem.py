@@ -112,9 +112,10 @@ def forces_take_input(problem: Problem, q, qdot, t, u) -> bool | None:
     state and one input row ``u`` (``(k,)``; ``None``: a placeholder ``(1,)``). The signature the caller asks for is
     tried first, so forces that accept both (``u=None`` as a default) count as what is asked. When neither traces,
     the answer is the signature asked for: the caller's structure check then reports the forces' own error."""
-    Q = problem.forces
-    if Q is None:
-        return None
+    return None if problem.forces is None else _takes_input(problem.forces, q, qdot, t, u)
+
+
+def _takes_input(Q: Callable, q, qdot, t, u) -> bool:
     shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
     q, qdot = shape(q), shape(qdot)
     t = jax.ShapeDtypeStruct((), q.dtype)
@@ -126,6 +127,23 @@ def forces_take_input(problem: Problem, q, qdot, t, u) -> bool | None:
     if _traces(Q, *tries[1]):
         return not want
     return want
+
+
+def call_forces(Q: Callable, q, qdot, t):
+    """``Q(q, q̇, t)``: the one way the package evaluates forces without an input. Forces that take one,
+    ``Q(q, q̇, t, u)``, fail there with a raw ``TypeError`` (a missing ``u``): they get a ``ValueError`` that says
+    what to do instead. Only that error path traces anything (``_takes_input``): where the forces work it costs
+    nothing."""
+    try:
+        return Q(q, qdot, t)
+    except TypeError:
+        if not _takes_input(Q, q, qdot, t, None):
+            raise
+    raise ValueError(
+        "the forces take an input u, Q(q, qdot, t, u) (a robot after with_actuators(), say), and this call has none "
+        "to give them: hold one with forces=lambda q, qdot, t: Q(q, qdot, t, u) (System.replace(forces=...)), or "
+        "simulate with controls=U"
+    )
 
 
 def as_time(t, like):
@@ -198,5 +216,12 @@ def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]
     jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
     prims = _primitives(jaxpr)
     if problem.forces is not None:
-        prims |= _primitives(jax.make_jaxpr(problem.forces)(q, qdot, t).jaxpr)
+        try:
+            prims |= _primitives(jax.make_jaxpr(problem.forces)(q, qdot, t).jaxpr)
+        except TypeError:
+            # Forces Q(q, q̇, t, u) run only with an input held (``with_input``; ``simulate`` decides from that
+            # problem): without one they are left out, so that what needs no forces (M = ∂²L/∂q̇², the Legendre
+            # map) works, and what does evaluate them says why it cannot (``call_forces``).
+            if not _takes_input(problem.forces, q, qdot, t, None):
+                raise
     return jaxpr_size(jaxpr), bool(prims & {"sin", "cos"}), bool(prims & {"gather", "dynamic_slice"})

@@ -257,3 +257,78 @@ def test_per_trajectory_controls_split_over_two_devices_bitwise():
     # the controls' batch axis is split with the states (shard_map): the same results as on one device
     out = subprocess.run([sys.executable, "-c", DEVICES_SCRIPT], capture_output=True, text=True, timeout=230)
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-2000:]
+
+
+# Forces that take an input, Q(q, q̇, t, u), used where no input is held (issue 20's second part).
+FORCE_INPUT = "the forces take an input u"
+
+
+def test_what_holds_no_forces_ignores_forces_that_take_an_input():
+    # M = ∂²L/∂q̇² and the Legendre map p = ∂L/∂q̇ involve no forces: with forces Q(q, q̇, t, u) (which the route's
+    # facts once traced as Q(q, q̇, t)) they are the double pendulum's closed forms, M = [[2, c], [c, 1]] (unit
+    # masses and rods, c = cos(θ₁ − θ₂)) and H = ½ q̇ᵀM q̇ − 2g cos θ₁ − g cos θ₂
+    S = jl.System(double_pendulum, forces=torque)
+    c = np.cos(Q0[0] - Q0[1])
+    M = np.array([[2.0, c], [c, 1.0]])
+    np.testing.assert_allclose(jl.mass_matrix(S)(Q0, V0, 0.0), M, rtol=1e-14)
+    p = M @ V0
+    np.testing.assert_allclose(jl.velocities(S)(Q0, p, 0.0), V0, rtol=1e-12, atol=1e-14)
+    H = 0.5 * V0 @ M @ V0 - 2 * G * np.cos(Q0[0]) - G * np.cos(Q0[1])
+    np.testing.assert_allclose(jl.hamiltonian(S)(Q0, p, 0.0), H, rtol=1e-13)
+
+
+@functools.cache
+def _robot():
+    from jaxlagrange import multibody as mb
+
+    return mb.from_urdf(mb.bundled_urdf("double_pendulum"))
+
+
+def test_mass_matrix_of_an_actuated_robot_is_the_robots():
+    # with_actuators changes the forces alone (−d q̇ + S u): M is the unactuated robot's and the definition's
+    # ∂²L/∂q̇² (jax.hessian of the Lagrangian in q̇, past every route of the library); jitted, which is quicker here
+    robot = _robot()
+    q, v = jnp.array([0.4, -0.9]), jnp.array([0.3, 0.5])
+    M = jax.jit(jl.mass_matrix(robot.with_actuators()))(q, v, 0.0)
+    np.testing.assert_allclose(M, jax.jit(jl.mass_matrix(robot))(q, v, 0.0), rtol=1e-15, atol=1e-15)
+    np.testing.assert_allclose(M, jax.jit(jax.hessian(robot.lagrangian, argnums=1))(q, v, 0.0), rtol=1e-13)
+
+
+def test_forces_that_take_an_input_are_refused_where_none_is_held():
+    # what evaluates the forces cannot without u: a ValueError that says so (it was a raw TypeError, missing 'u')
+    S = jl.System(double_pendulum, forces=torque)
+    C = lambda q, t: jnp.array([q[0] - q[1] - 0.5])  # Q0 lies on it
+    calls = {
+        "accelerations": lambda: jl.accelerations(S)(Q0, V0, 0.0),
+        "multipliers": lambda: jl.multipliers(S, constraints=C)(Q0, V0, 0.0),
+        "hamilton_equations": lambda: jl.hamilton_equations(S)(Q0, V0, 0.0),
+        "cyclic_coordinates": lambda: jl.cyclic_coordinates(S, Q0, V0),
+        "lyapunov_exponent": lambda: jl.lyapunov_exponent(S, Q0, V0, dt=0.01, steps=10),
+    }
+    for name, call in calls.items():
+        with pytest.raises(ValueError, match=FORCE_INPUT):
+            call()
+    # held as the message says, the input gives the hand-derived q̈ = q̈₀ + M⁻¹u
+    u = np.array([0.7, -0.4])
+    held = S.replace(forces=lambda q, v, t: torque(q, v, t, u))
+    np.testing.assert_allclose(jl.accelerations(held)(Q0, V0, 0.0), _rhs(0.0, np.concatenate([Q0, V0]), u)[2:],
+                               rtol=1e-12)  # fmt: skip
+    # forces that fail for a reason of their own keep their own error
+    with pytest.raises(TypeError, match="unsupported operand"):
+        jl.accelerations(double_pendulum, forces=lambda q, v, t: v + None)(Q0, V0, 0.0)
+
+
+@pytest.mark.xfail(
+    strict=True, raises=TypeError,
+    reason="the array route and the Euler–Lagrange residual evaluate forces in _dynamics.force, which must call "
+           "_problem.call_forces (one line, left to the lead: _dynamics.py is being edited in parallel)",
+)  # fmt: skip
+def test_forces_that_take_an_input_are_refused_on_the_array_route_too():
+    robot = _robot().with_actuators()  # a program of its own size: the array route
+    with pytest.raises(ValueError, match=FORCE_INPUT):
+        jax.jit(jl.accelerations(robot))(jnp.zeros(2), jnp.zeros(2), 0.0)  # raised as it traces: no run
+    S = jl.System(double_pendulum, forces=torque)
+    with pytest.raises(ValueError, match=FORCE_INPUT):
+        jl.euler_lagrange_residual(S)(Q0, V0, V0, 0.0)
+    with pytest.raises(ValueError, match=FORCE_INPUT):
+        jl.equilibria(S, Q0)

@@ -11,7 +11,7 @@ from .._constraints import constraint_terms
 from .._dynamics import mass
 from .._linalg import lu_solve, solve
 from .._motion import solve as solve_motion
-from .._problem import as_time
+from .._problem import as_time, call_forces
 from .base import AbstractIntegrator
 
 
@@ -100,7 +100,7 @@ class Variational(AbstractIntegrator):
             Lq, Lv = grad(qm, vm, tm)
             if Q is not None:
                 # discrete Lagrange–d'Alembert: the forcing F_d^± = (h/2) Q at the midpoint joins ∂L/∂q
-                Lq = Lq + Q(qm, vm, tm)
+                Lq = Lq + call_forces(Q, qm, vm, tm)
             return 0.5 * h * Lq - Lv, 0.5 * h * Lq + Lv  # D1 L_d (+F_d^-), D2 L_d (+F_d^+)
 
         def residual(q1, lam):
