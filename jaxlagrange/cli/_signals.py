@@ -7,6 +7,11 @@ one), where it is printed as "Exception ignored" and swallowed: a Ctrl-C in the 
 And while the main thread is inside a long XLA compilation no handler runs at all. So the handler does not raise:
 the C-level handler writes the signal number to a wakeup pipe at once, a watcher thread reads it, removes the
 temporary files of writes in progress and ends the process with ``os._exit``.
+
+``main`` sets the handlers before numpy, jax or the library import (the package ``__init__`` is lazy and
+``jaxlagrange.cli`` imports only this module first): a Ctrl-C during ``import jax``, about 1 s of every command,
+used to be lost. Only the interpreter's own start-up comes before them (tens of milliseconds), where Python's
+default handler ends the process with its ``KeyboardInterrupt``.
 """
 
 from __future__ import annotations
