@@ -19,7 +19,7 @@ import importlib
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from . import _neural as neural
+    from . import _neural as neural  # noqa: F401 (the namespace jl.neural: see __all__)
     from . import multibody as multibody
     from ._analysis import Equilibria as Equilibria
     from ._analysis import Linearization as Linearization
@@ -52,11 +52,11 @@ if TYPE_CHECKING:
     from ._motion import accelerations as accelerations
     from ._motion import constraint_forces as constraint_forces
     from ._motion import multipliers as multipliers
-    from ._poincare import PoincareSection as PoincareSection
-    from ._poincare import poincare_section as poincare_section
     from ._plot import animate as animate
     from ._plot import plot_fit as plot_fit
     from ._plot import plot_trajectory as plot_trajectory
+    from ._poincare import PoincareSection as PoincareSection
+    from ._poincare import poincare_section as poincare_section
     from ._progress import AbstractProgressMeter as AbstractProgressMeter
     from ._progress import NoProgressMeter as NoProgressMeter
     from ._progress import TqdmProgressMeter as TqdmProgressMeter

@@ -294,23 +294,27 @@ def test_mass_matrix_of_an_actuated_robot_is_the_robots():
     np.testing.assert_allclose(M, jax.jit(jax.hessian(robot.lagrangian, argnums=1))(q, v, 0.0), rtol=1e-13)
 
 
-def test_forces_that_take_an_input_are_refused_where_none_is_held():
+_C = lambda q, t: jnp.array([q[0] - q[1] - 0.5])  # noqa: E731 (Q0 lies on it)
+_NEEDS_FORCES = {
+    "accelerations": lambda S: jl.accelerations(S)(Q0, V0, 0.0),
+    "multipliers": lambda S: jl.multipliers(S, constraints=_C)(Q0, V0, 0.0),
+    "hamilton_equations": lambda S: jl.hamilton_equations(S)(Q0, V0, 0.0),
+    "cyclic_coordinates": lambda S: jl.cyclic_coordinates(S, Q0, V0),
+    "lyapunov_exponent": lambda S: jl.lyapunov_exponent(S, Q0, V0, dt=0.01, steps=10),
+}
+
+
+@pytest.mark.parametrize("call", _NEEDS_FORCES)
+def test_forces_that_take_an_input_are_refused_where_none_is_held(call):
     # what evaluates the forces cannot without u: a ValueError that says so (it was a raw TypeError, missing 'u')
-    S = jl.System(double_pendulum, forces=torque)
-    C = lambda q, t: jnp.array([q[0] - q[1] - 0.5])  # Q0 lies on it
-    calls = {
-        "accelerations": lambda: jl.accelerations(S)(Q0, V0, 0.0),
-        "multipliers": lambda: jl.multipliers(S, constraints=C)(Q0, V0, 0.0),
-        "hamilton_equations": lambda: jl.hamilton_equations(S)(Q0, V0, 0.0),
-        "cyclic_coordinates": lambda: jl.cyclic_coordinates(S, Q0, V0),
-        "lyapunov_exponent": lambda: jl.lyapunov_exponent(S, Q0, V0, dt=0.01, steps=10),
-    }
-    for name, call in calls.items():
-        with pytest.raises(ValueError, match=FORCE_INPUT):
-            call()
+    with pytest.raises(ValueError, match=FORCE_INPUT):
+        _NEEDS_FORCES[call](jl.System(double_pendulum, forces=torque))
+
+
+def test_an_input_held_as_the_refusal_says_gives_the_forced_motion():
     # held as the message says, the input gives the hand-derived q̈ = q̈₀ + M⁻¹u
     u = np.array([0.7, -0.4])
-    held = S.replace(forces=lambda q, v, t: torque(q, v, t, u))
+    held = jl.System(double_pendulum, forces=lambda q, v, t: torque(q, v, t, u))
     np.testing.assert_allclose(jl.accelerations(held)(Q0, V0, 0.0), _rhs(0.0, np.concatenate([Q0, V0]), u)[2:],
                                rtol=1e-12)  # fmt: skip
     # forces that fail for a reason of their own keep their own error
