@@ -7,6 +7,11 @@ one), where it is printed as "Exception ignored" and swallowed: a Ctrl-C in the 
 And while the main thread is inside a long XLA compilation no handler runs at all. So the handler does not raise:
 the C-level handler writes the signal number to a wakeup pipe at once, a watcher thread reads it, removes the
 temporary files of writes in progress and ends the process with ``os._exit``.
+
+``main`` sets the handlers before numpy, jax or the library import (the package ``__init__`` is lazy and
+``jaxlagrange.cli`` imports only this module first): a Ctrl-C during ``import jax``, about 1 s of every command,
+used to be lost. Only the interpreter's own start-up comes before them (tens of milliseconds), where Python's
+default handler ends the process with its ``KeyboardInterrupt``.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 
 _EXITS = {signal.SIGINT: "interrupted", signal.SIGTERM: "terminated"}
@@ -23,9 +29,12 @@ _exiting = threading.Lock()
 def _exit_now(signum: int) -> None:
     if not _exiting.acquire(blocking=False):  # the handler and the watcher both see the signal: one exits
         return
-    from .._io import discard_partial_writes
-
-    discard_partial_writes()
+    # No import here: the signal may come in the middle of an import (jax's, at the start of every command), where
+    # importing the writer could wait on that import or see it half done. A writer never imported has no file open.
+    io = sys.modules.get("jaxlagrange._io")
+    discard = getattr(io, "discard_partial_writes", None)
+    if discard is not None:
+        discard()
     with contextlib.suppress(OSError):
         # a new line first on a terminal, where a progress bar may be half drawn
         os.write(2, ("\n" if os.isatty(2) else "").encode() + f"jaxlagrange: {_EXITS[signum]}\n".encode())
