@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ._entries import el_entries, shaped_like
 from ._linalg import solve, solve_entries
-from ._problem import Problem, as_time, make_problem, structured_terms
+from ._problem import Problem, as_time, call_forces, make_problem, structured_terms
 
 
 def state_pair(name: str, q, qdot):
@@ -38,7 +38,7 @@ def _stack(M: list) -> jax.Array:
 def force(problem: Problem, q, qdot, t):
     """``Q(q, q̇, t)`` in ``q``'s dtype, zeros without forces."""
     Q = problem.forces
-    return jnp.zeros_like(q) if Q is None else jnp.asarray(Q(q, qdot, t), dtype=q.dtype)
+    return jnp.zeros_like(q) if Q is None else jnp.asarray(call_forces(Q, q, qdot, t), dtype=q.dtype)
 
 
 def mass(problem: Problem, q, qdot, t) -> jax.Array:

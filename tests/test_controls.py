@@ -322,11 +322,6 @@ def test_an_input_held_as_the_refusal_says_gives_the_forced_motion():
         jl.accelerations(double_pendulum, forces=lambda q, v, t: v + None)(Q0, V0, 0.0)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError,
-    reason="the array route and the Euler–Lagrange residual evaluate forces in _dynamics.force, which must call "
-           "_problem.call_forces (one line, left to the lead: _dynamics.py is being edited in parallel)",
-)  # fmt: skip
 def test_forces_that_take_an_input_are_refused_on_the_array_route_too():
     robot = _robot().with_actuators()  # a program of its own size: the array route
     with pytest.raises(ValueError, match=FORCE_INPUT):
