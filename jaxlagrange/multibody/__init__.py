@@ -1,8 +1,9 @@
 """Robots and mechanisms: rigid bodies and joints in a tree, whose Lagrangian ``L = T − V`` comes from forward
 kinematics, so every engine function (``simulate``, ``fit``, ``sweep``, ``linearize``, ``normal_modes``) applies.
 
-- ``Link``, ``Joint``, ``assemble``: a model in code; ``from_urdf``: a URDF file; both give a ``Robot`` (a
-  ``jl.System``).
+- ``Link``, ``Joint``, ``assemble``: a model in code; ``from_urdf``: a URDF file; ``from_mjcf``: an MJCF file,
+  through MuJoCo's compiler (the ``[robots]`` extra), with ``state_from_mujoco``/``state_to_mujoco`` to compare
+  states; all give a ``Robot`` (a ``jl.System``).
 - ``inertial_parameters``, ``inertial_vector``, ``regressor``: the inertial parameters as data, and the linear map
   from them to the joint torques.
 - ``log_cholesky_to_inertial`` and its inverse: a parameterization that keeps fitted inertias physical.
@@ -14,6 +15,9 @@ from ._inertial import inertial_vector as inertial_vector
 from ._inertial import log_cholesky_to_inertial as log_cholesky_to_inertial
 from ._inertial import regressor as regressor
 from ._loops import close_loop as close_loop
+from ._mjcf import from_mjcf as from_mjcf
+from ._mjcf import state_from_mujoco as state_from_mujoco
+from ._mjcf import state_to_mujoco as state_to_mujoco
 from ._model import Joint as Joint
 from ._model import Link as Link
 from ._model import Robot as Robot

@@ -293,16 +293,19 @@ class Model:
     """The Lagrangian ``L = T − V`` of a kinematic tree (see the module docstring), callable as ``L(q, q̇, t)``.
 
     ``inertials`` maps each moving link's name to its 10 standard parameters and ``gravity`` is the ``(3,)``
-    acceleration of gravity: both data.
+    acceleration of gravity: both data. ``extra``, when given, is a term ``L_e(q, q̇, t)`` added to ``L`` that is
+    not a rigid body's (rotor inertia and joint springs of an MJCF model, ``_mjcf.JointTerms``).
     """
 
     tree: Tree = dataclasses.field(metadata={"static": True})
     inertials: dict
     gravity: Any
+    extra: Callable | None = None
 
     def __call__(self, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
-        return _lagrangian(self.tree, theta, self.gravity, q, qdot)
+        L = _lagrangian(self.tree, theta, self.gravity, q, qdot)
+        return L if self.extra is None else L + self.extra(q, qdot, t)
 
     def frames(self, q) -> list:
         """``[(R_i, p_i)]`` of every link, in ``tree.links`` order."""
