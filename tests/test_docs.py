@@ -114,14 +114,11 @@ def test_every_directive_names_something_that_exists():
 
 
 def test_multibody_page_has_the_contract_names():
-    # the contract's multibody names (api-contract.md) exist and are on the multibody page; from_mjcf is in the
-    # contract but not built yet, so it is checked only once it exists
+    # the contract's multibody names (api-contract.md) exist and are on the multibody page
     import jaxlagrange.multibody as mb
 
     text = (DOCS / "api" / "multibody.md").read_text(encoding="utf-8")
     for name in ("from_urdf", "Robot", "inertial_vector", "regressor", "from_mjcf"):
-        if name == "from_mjcf" and not hasattr(mb, name):
-            continue
         assert hasattr(mb, name), name
         assert f"::: jaxlagrange.multibody.{name}\n" in text
 
