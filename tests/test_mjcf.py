@@ -205,8 +205,10 @@ def test_gravity_flag_and_motor(gravity):
 
 
 def _body(inner: str, extra: str = "") -> str:
-    return (f"<mujoco><worldbody><body name='b'>{inner}<geom size='.1' mass='1'/><body name='c' pos='0 0 1'>"
-            f"<joint name='k' type='hinge'/><geom size='.1' mass='1'/></body></body></worldbody>{extra}</mujoco>")
+    return (
+        f"<mujoco><worldbody><body name='b'>{inner}<geom size='.1' mass='1'/><body name='c' pos='0 0 1'>"
+        f"<joint name='k' type='hinge'/><geom size='.1' mass='1'/></body></body></worldbody>{extra}</mujoco>"
+    )
 
 
 @pytest.mark.parametrize(
@@ -215,12 +217,21 @@ def _body(inner: str, extra: str = "") -> str:
         (_body("<joint name='j' type='ball'/>"), "joint 'j': a ball joint"),
         (_body("<joint name='j' type='hinge' frictionloss='0.1'/>"), "joint 'j': frictionloss"),
         (_body("<joint name='j' type='free' damping='0.1'/>"), "joint 'j': damping on a free joint"),
-        (_body("<joint name='j' type='hinge'/>", "<actuator><position name='servo' joint='j' kp='10'/></actuator>"),
-         "actuator 'servo': a bias"),
-        (_body("<joint name='j' type='hinge'/>", "<equality><joint name='tie' joint1='j' joint2='k'/></equality>"),
-         "<equality>"),
-        (_body("<joint name='j' type='hinge'/>", "<tendon><fixed name='t'><joint joint='j' coef='1'/></fixed></tendon>"),
-         "<tendon>"),
+        (
+            _body("<joint name='j' type='hinge'/>", "<actuator><position name='servo' joint='j' kp='10'/></actuator>"),
+            "actuator 'servo': a bias",
+        ),
+        (
+            _body("<joint name='j' type='hinge'/>", "<equality><joint name='tie' joint1='j' joint2='k'/></equality>"),
+            "<equality>",
+        ),
+        (
+            _body(
+                "<joint name='j' type='hinge'/>",
+                "<tendon><fixed name='t' stiffness='1'><joint joint='j' coef='1'/></fixed></tendon>",
+            ),
+            "<tendon> 't': stiffness",
+        ),
         ("<mujoco><worldbody><body name='b'>", "MuJoCo could not compile"),
         ("/no/such/model.xml", "no such file"),
         (3.0, "expected a path"),

@@ -108,8 +108,10 @@ def _refuse_unsupported(mujoco, m, where: str, jnames: list[str]) -> None:
         nv = {0: 6, 1: 3}.get(kind, 1)
         name = f"joint {jnames[j]!r}"
         if kind == mujoco.mjtJoint.mjJNT_BALL:
-            fail(f"{name}: a ball joint (three rotations in one joint; the tree has no quaternion joint without "
-                 "translation)")
+            fail(
+                f"{name}: a ball joint (three rotations in one joint; the tree has no quaternion joint without "
+                "translation)"
+            )
         if _any(m, "dof_frictionloss", slice(d, d + nv)):
             fail(f"{name}: frictionloss (dry friction, a non-smooth force)")
         if _any(m, "dof_dampingpoly", slice(d, d + nv)) or _any(m, "jnt_stiffnesspoly", j):
@@ -121,8 +123,12 @@ def _refuse_unsupported(mujoco, m, where: str, jnames: list[str]) -> None:
                                 ("stiffness", m.jnt_stiffness[j])):  # fmt: skip
                 if np.any(value):
                     fail(f"{name}: {attr} on a free joint")
-    if m.ntendon:
-        fail(f"<tendon> ({m.ntendon} tendon{'s' * (m.ntendon > 1)}, first {_name(m, 'tendon', 0)!r})")
+    for i in range(m.ntendon):
+        # a tendon without passive terms only transmits actuators (read as no force) and limits (left out)
+        attrs = ("stiffness", "stiffnesspoly", "damping", "dampingpoly", "frictionloss", "armature", "springyield")
+        acting = [a for a in attrs if _any(m, f"tendon_{a}", i)]
+        if acting:
+            fail(f"<tendon> {_name(m, 'tendon', i) or i!r}: {', '.join(acting)} (a force along the tendon)")
     if m.neq:
         fail(f"<equality> ({m.neq} equality constraint{'s' * (m.neq > 1)}, first {_name(m, 'eq', 0)!r})")
     if m.nflex:
@@ -141,10 +147,15 @@ def _refuse_unsupported(mujoco, m, where: str, jnames: list[str]) -> None:
             stateful = m.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE
             passive = any(_any(m, f"actuator_{a}", i) for a in ("damping", "dampingpoly", "armature"))
             if biased or stateful or passive:
-                what = "a bias (position/velocity servo)" if biased else (
-                    "activation dynamics" if stateful else "damping or armature")
-                fail(f"actuator {_name(m, 'actuator', i) or i!r}: {what}; only plain motors (no bias, no dynamics) "
-                     "are read, and as no force (pass inputs with Robot.with_actuators)")
+                what = (
+                    "a bias (position/velocity servo)"
+                    if biased
+                    else ("activation dynamics" if stateful else "damping or armature")
+                )
+                fail(
+                    f"actuator {_name(m, 'actuator', i) or i!r}: {what}; only plain motors (no bias, no dynamics) "
+                    "are read, and as no force (pass inputs with Robot.with_actuators)"
+                )
 
 
 def _quat_matrix(mujoco, quat) -> np.ndarray:
@@ -210,8 +221,9 @@ def from_mjcf(source) -> Robot:
     dynamics: MuJoCo's constraint solver adds them after ``qacc_smooth``). Plain motor actuators are not read as
     forces: the Robot has no inputs (add them with ``Robot.with_actuators``, scaling by the motor's ``gear``).
     Refused with a ``ValueError`` naming the element: ball joints, ``frictionloss``, polynomial damping or
-    stiffness, damping/armature/stiffness on a free joint, tendons, equality constraints, flex bodies, plugins,
-    fluid forces, ``gravcomp``, and actuators that act at zero control (biased servos, activation dynamics).
+    stiffness, damping/armature/stiffness on a free joint, tendons with stiffness, damping, friction or armature
+    (others only transmit actuators), equality constraints, flex bodies, plugins, fluid forces, ``gravcomp``, and
+    actuators that act at zero control (biased servos, activation dynamics).
     """
     mujoco = _import_mujoco()
     m, where = _compile(mujoco, source)
