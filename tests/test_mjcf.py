@@ -103,7 +103,7 @@ TREE = """
         </body>
       </body>
       <body name="side" pos="-0.1 0 0" quat="1 0 1 0">
-        <joint name="alpha" type="hinge" axis="0 1 0" pos="0 0 0.03" damping="0.2"/>
+        <joint name="side" type="hinge" axis="0 1 0" pos="0 0 0.03" damping="0.2"/>
         <geom type="cylinder" size=".03 .1" pos="0 0 -0.1" mass="0.7"/>
       </body>
     </body>
@@ -116,12 +116,12 @@ def test_general_tree_matches_mujoco():
     """A tree with what MuJoCo's kinematics can do and the Robot must carry over: a static body, hinges about axes
     through offset points with ``ref``, two joints in one body (hinge then slide, and two offset hinges), tilted
     axes, rotated body frames (one at pitch 90°, gimbal lock for roll–pitch–yaw), off-centre rotated inertias, a
-    welded body on a moving one, siblings whose joint names sort against MuJoCo's body order, armature, springs
-    about ``springref`` and damping, skew gravity. Every body frame equals MuJoCo's ``xpos``/``xmat``; M and q̈
-    equal mj_fullM and qacc_smooth."""
+    welded body on a moving one, siblings whose joint names sort against MuJoCo's body order, a joint named as its
+    body, armature, springs about ``springref`` and damping, skew gravity. Every body frame equals MuJoCo's
+    ``xpos``/``xmat``; M and q̈ equal mj_fullM and qacc_smooth."""
     robot = mb.from_mjcf(TREE)
     m = mujoco.MjModel.from_xml_string(TREE)
-    assert robot.coords == tuple(_joint_names(m)) == ("zeta", "slide1", "h1", "h2", "alpha")
+    assert robot.coords == tuple(_joint_names(m)) == ("zeta", "slide1", "h1", "h2", "side")
     qpos, qvel = _random_states(m, np.random.default_rng(3), 5)
     d = mujoco.MjData(m)
     for q in qpos[:2]:

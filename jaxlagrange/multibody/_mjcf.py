@@ -191,6 +191,13 @@ def _compose(A, B):
 _IDENTITY = (np.eye(3), np.zeros(3))
 
 
+def _names(m, kind: str, count: int, used: set) -> list[str]:
+    """MuJoCo's names of ``count`` elements of ``kind``, an unnamed one as ``<kind><id>`` (unused), all in ``used``."""
+    names = [_name(m, kind, i) for i in range(count)]
+    used.update(names)
+    return [name or _unique(f"{kind}{i}", used) for i, name in enumerate(names)]
+
+
 def _unique(name: str, used: set) -> str:
     while name in used:
         name += "'"
@@ -227,9 +234,9 @@ def from_mjcf(source) -> Robot:
     """
     mujoco = _import_mujoco()
     m, where = _compile(mujoco, source)
-    used: set = set()
-    bnames = [_unique(_name(m, "body", b) or f"body{b}", used) for b in range(m.nbody)]
-    jnames = [_unique(_name(m, "joint", j) or f"joint{j}", used) for j in range(m.njnt)]
+    link_names, joint_names = set(), set()  # assemble's two namespaces: the links (bodies) and the joints
+    bnames = _names(m, "body", m.nbody, link_names)
+    jnames = _names(m, "joint", m.njnt, joint_names)
     _refuse_unsupported(mujoco, m, where, jnames)
 
     def chain(b: int) -> list[int]:
@@ -263,7 +270,7 @@ def from_mjcf(source) -> Robot:
         origin_after = last_hinge and bool(np.any(m.jnt_pos[ids[-1]]))
         current = parent
         if (b in entered and ids) or not ids:  # (a body without joints enters through its weld, named key[b])
-            link = bnames[b] if not ids else _unique(f"{bnames[b]}:entry", used)
+            link = bnames[b] if not ids else _unique(f"{bnames[b]}:entry", link_names)
             links.append(Link(link))
             joints.append(Joint(key[b], "fixed", current, link, tuple(frame[1]), _rpy(frame[0])))
             current, frame = link, _IDENTITY
@@ -271,7 +278,7 @@ def from_mjcf(source) -> Robot:
             kind, d, a = int(m.jnt_type[j]), int(m.jnt_dofadr[j]), np.asarray(m.jnt_axis[j], dtype=float)
             adr = int(m.jnt_qposadr[j])
             tip = n_j == len(ids) - 1 and not origin_after
-            child = bnames[b] if tip else _unique(f"{bnames[b]}:{jnames[j]}", used)
+            child = bnames[b] if tip else _unique(f"{bnames[b]}:{jnames[j]}", link_names)
             links.append(Link(child))
             if kind == mujoco.mjtJoint.mjJNT_FREE:
                 joints.append(Joint(jnames[j], "free", current, child, tuple(frame[1]), _rpy(frame[0])))
@@ -299,7 +306,9 @@ def from_mjcf(source) -> Robot:
             current = child
         if origin_after:
             links.append(Link(bnames[b]))
-            joints.append(Joint(_unique(f"{bnames[b]}:origin", used), "fixed", current, bnames[b], tuple(frame[1])))
+            joints.append(
+                Joint(_unique(f"{bnames[b]}:origin", joint_names), "fixed", current, bnames[b], tuple(frame[1]))
+            )
         # the body's mass, centre of mass and inertia (principal axes rotated by body_iquat), in its own frame
         Ri = _quat_matrix(mujoco, m.body_iquat[b])
         links[-1] = Link(bnames[b], float(m.body_mass[b]), tuple(map(float, m.body_ipos[b])),
