@@ -243,16 +243,20 @@ def from_mjcf(source) -> Robot:
         return list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] else []
 
     # assemble visits a link's children in the order of their joints' names; MuJoCo's qpos follows the body ids
-    # (depth first). Where a body's children would sort otherwise, each of them enters through a fixed joint
-    # named "#<id> <body>" (ids zero-padded), so that the names sort as the ids.
+    # (depth first). Where a body's children would sort otherwise, the first few of them (as few as will do) enter
+    # through a fixed joint named "#<id> <body>" (ids zero-padded): those names sort as the ids, and before the
+    # others' names.
     width = len(str(m.nbody))
     key = {b: f"#{b:0{width}d} {bnames[b]}" for b in range(1, m.nbody)}
     first = {b: jnames[chain(b)[0]] if chain(b) else key[b] for b in range(1, m.nbody)}
     entered = set()
     for parent in range(m.nbody):
         kids = [b for b in range(1, m.nbody) if m.body_parentid[b] == parent]
-        if [first[b] for b in kids] != sorted(first[b] for b in kids):
-            entered.update(kids)
+        for p in range(len(kids) + 1):  # p = len(kids) always sorts: every name is a key
+            names = [key[b] if i < p else first[b] for i, b in enumerate(kids)]
+            if names == sorted(names):
+                entered.update(kids[:p])
+                break
 
     spring_on = not _disabled(mujoco, m, "mjDSBL_SPRING", "mjDSBL_PASSIVE")  # PASSIVE: MuJoCo before 3.2
     damper_on = not _disabled(mujoco, m, "mjDSBL_DAMPER", "mjDSBL_PASSIVE")
