@@ -251,3 +251,19 @@ def test_without_mujoco_the_error_says_how_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "mujoco", None)  # `import mujoco` then raises ImportError
     with pytest.raises(ImportError, match=r'pip install "jaxlagrange\[robots\]"'):
         mb.from_mjcf(_body(""))
+
+
+def test_body_rotations_survive_the_roll_pitch_yaw_origins():
+    """Joint origins are roll–pitch–yaw (URDF's ``R = Rz(y) Ry(p) Rx(r)``): every rotation, at and near gimbal lock
+    (``cos p`` from 1e-3 down to 0), comes back from its angles to rounding."""
+    from jaxlagrange.multibody._mjcf import _rpy
+    from jaxlagrange.multibody._spatial import rpy_matrix
+
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for gap in [0.3, 1e-3, 1e-6, 1e-9, 1e-11, 1e-13, 1e-16, 0.0]:
+        for _ in range(50):
+            r, y = rng.uniform(-np.pi, np.pi, 2)
+            R = rpy_matrix((r, rng.choice([-1.0, 1.0]) * (np.pi / 2 - gap), y))
+            worst = max(worst, np.abs(rpy_matrix(_rpy(R)) - R).max())
+    assert worst < 1e-14

@@ -171,7 +171,7 @@ def _rpy(R: np.ndarray) -> tuple[float, float, float]:
     Why not the textbook ``atan2`` triple: near pitch ±π/2 it loses roll and yaw to cancellation. Here yaw is taken
     first (any value works at gimbal lock), then ``Rz(yaw)ᵀ R = Ry(pitch) Rx(roll)`` gives pitch and roll from
     entries that stay of order one."""
-    yaw = float(np.arctan2(R[1, 0], R[0, 0])) if np.hypot(R[0, 0], R[1, 0]) > 1e-9 else 0.0
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))  # atan2(0, 0) = 0 at exact gimbal lock
     cy, sy = np.cos(yaw), np.sin(yaw)
     roll = float(np.arctan2(sy * R[0, 2] - cy * R[1, 2], cy * R[1, 1] - sy * R[0, 1]))
     pitch = float(np.arctan2(-R[2, 0], cy * R[0, 0] + sy * R[1, 0]))
