@@ -204,6 +204,40 @@ def test_gravity_flag_and_motor(gravity):
     np.testing.assert_allclose(acc, acc_ref[0], rtol=1e-12, atol=1e-12)
 
 
+SERVO = """
+<mujoco model="servo">
+  <option><flag actuation="{actuation}"/></option>
+  <worldbody><body name="bob" pos="0 0 -0.5">
+    <joint name="swing" type="hinge" axis="0 1 0" pos="0 0 0.5"/><geom type="sphere" size=".1" mass="2"/>
+  </body></worldbody>
+  <actuator>
+    <motor name="rotor" joint="swing" gear="2" armature="0.5" damping="0.2"/>
+    <position name="servo" joint="swing" kp="10"/>
+  </actuator>
+</mujoco>
+"""
+
+
+@pytest.mark.skipif(not hasattr(mujoco.MjModel, "actuator_armature"), reason="actuator armature: MuJoCo 4")
+def test_actuator_rotor_and_servo():
+    """An actuator's rotor (armature a, damping d, gear g) adds a g² to M and −d g² q̇ to the forces: for the ball
+    pendulum, q̈ = −(m g l sin q + d g² q̇) / (m l² + ⅖ m r² + a g²). A position servo pulls at zero control, so it
+    is refused, and with ignore_actuators=True the Robot is MuJoCo's model with actuation disabled."""
+    with pytest.raises(ValueError, match=r"actuator 'servo' \(joint 'swing'\): a bias.*ignore_actuators=True"):
+        mb.from_mjcf(SERVO.format(actuation="enable"))
+    robot = mb.from_mjcf(SERVO.format(actuation="enable"), ignore_actuators=True)
+    m = mujoco.MjModel.from_xml_string(SERVO.format(actuation="disable"))
+    q, v = np.array([[0.7]]), np.array([[0.3]])
+    M_ref, acc_ref = _mujoco_reference(m, q, v)
+    M, acc = _engine(robot, q, v)
+    mass, l, r, a, d, g = 2.0, 0.5, 0.1, 0.5, 0.2, 2.0
+    inertia = mass * l**2 + 0.4 * mass * r**2 + a * g**2
+    np.testing.assert_allclose(M[0, 0, 0], inertia, rtol=1e-12)
+    np.testing.assert_allclose(acc[0, 0], -(mass * 9.81 * l * np.sin(0.7) + d * g**2 * 0.3) / inertia, rtol=1e-12)
+    np.testing.assert_allclose(M, M_ref, rtol=1e-12)
+    np.testing.assert_allclose(acc, acc_ref, rtol=1e-12)
+
+
 def _body(inner: str, extra: str = "") -> str:
     return (
         f"<mujoco><worldbody><body name='b'>{inner}<geom size='.1' mass='1'/><body name='c' pos='0 0 1'>"
@@ -219,7 +253,7 @@ def _body(inner: str, extra: str = "") -> str:
         (_body("<joint name='j' type='free' damping='0.1'/>"), "joint 'j': damping on a free joint"),
         (
             _body("<joint name='j' type='hinge'/>", "<actuator><position name='servo' joint='j' kp='10'/></actuator>"),
-            "actuator 'servo': a bias",
+            "actuator 'servo' (joint 'j'): a bias",
         ),
         (
             _body("<joint name='j' type='hinge'/>", "<equality><joint name='tie' joint1='j' joint2='k'/></equality>"),

@@ -139,23 +139,45 @@ def _refuse_unsupported(mujoco, m, where: str, jnames: list[str]) -> None:
         fail(f"<option density={m.opt.density} viscosity={m.opt.viscosity}> (fluid forces)")
     for b in np.flatnonzero(m.body_gravcomp):
         fail(f"body {_name(m, 'body', int(b))!r}: gravcomp (gravity compensation)")
-    if not _disabled(mujoco, m, "mjDSBL_ACTUATION"):
-        for i in range(m.nu):
-            # with zero controls an actuator of no bias and no activation state exerts no force: it is left out
-            # (its force gear·gain·ctrl is an input); anything else acts at zero control too
-            biased = m.actuator_biastype[i] != mujoco.mjtBias.mjBIAS_NONE
-            stateful = m.actuator_dyntype[i] != mujoco.mjtDyn.mjDYN_NONE
-            passive = any(_any(m, f"actuator_{a}", i) for a in ("damping", "dampingpoly", "armature"))
-            if biased or stateful or passive:
-                what = (
-                    "a bias (position/velocity servo)"
-                    if biased
-                    else ("activation dynamics" if stateful else "damping or armature")
-                )
-                fail(
-                    f"actuator {_name(m, 'actuator', i) or i!r}: {what}; only plain motors (no bias, no dynamics) "
-                    "are read, and as no force (pass inputs with Robot.with_actuators)"
-                )
+
+
+def _actuators(mujoco, m, where: str, jnames: list[str], ignore: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The per-joint armature and damping of the actuators' transmissions, ``(njnt,)`` each, and a ``ValueError``
+    for an actuator that acts at zero control (unless ``ignore``) or that cannot be carried over.
+
+    An actuator's own ``armature`` and ``damping`` (a reflected rotor: MuJoCo adds ``a g²`` to ``M`` and ``−d g² q̇``
+    to the passive forces, ``g`` the gear, whatever the actuation flag) add to its joint's. Its force
+    ``gain·ctrl + bias`` is not read: with zero controls a motor (no bias, no activation state) exerts none."""
+    arm, damp = np.zeros(m.njnt), np.zeros(m.njnt)
+    # (numpy integers and MuJoCo's enums compare equal with ==, but `in` needs plain ints)
+    joint_transmissions = {int(getattr(mujoco.mjtTrn, t)) for t in ("mjTRN_JOINT", "mjTRN_JOINTINPARENT")}
+    one_dof = {int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)}
+    for i in range(m.nu):
+        name = f"actuator {_name(m, 'actuator', i) or str(i)!r}"
+        j = int(m.actuator_trnid[i, 0]) if int(m.actuator_trntype[i]) in joint_transmissions else -1
+        if j >= 0:
+            name += f" (joint {jnames[j]!r})"
+        if _any(m, "actuator_dampingpoly", i):
+            raise ValueError(f"from_mjcf {where}: {name}: a polynomial damping (dampingpoly) is not supported")
+        if _any(m, "actuator_armature", i) or _any(m, "actuator_damping", i):
+            if j < 0 or int(m.jnt_type[j]) not in one_dof:
+                raise ValueError(f"from_mjcf {where}: {name}: armature or damping through a transmission other than "
+                                 "a hinge or slide joint is not supported")  # fmt: skip
+            g2 = float(m.actuator_gear[i, 0]) ** 2
+            arm[j] += float(getattr(m, "actuator_armature", np.zeros(m.nu))[i]) * g2
+            damp[j] += float(getattr(m, "actuator_damping", np.zeros(m.nu))[i]) * g2
+        if ignore or _disabled(mujoco, m, "mjDSBL_ACTUATION"):
+            continue
+        biased = int(m.actuator_biastype[i]) != mujoco.mjtBias.mjBIAS_NONE
+        stateful = int(m.actuator_dyntype[i]) != mujoco.mjtDyn.mjDYN_NONE
+        if biased or stateful:
+            what = "a bias (a position or velocity servo)" if biased else "activation dynamics"
+            raise ValueError(
+                f"from_mjcf {where}: {name}: {what} acts at zero control and is not supported; pass "
+                "ignore_actuators=True to read the model without its actuators' forces (MuJoCo with "
+                '<flag actuation="disable">)'
+            )
+    return arm, damp
 
 
 def _quat_matrix(mujoco, quat) -> np.ndarray:
@@ -205,7 +227,7 @@ def _unique(name: str, used: set) -> str:
     return name
 
 
-def from_mjcf(source) -> Robot:
+def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
     """A ``Robot`` from an MJCF file path, its XML text, or a compiled ``mujoco.MjModel``, through MuJoCo's own
     compiler (``pip install "jaxlagrange[robots]"``): defaults, ``inertiafromgeom``, ``<include>``, angles in
     degrees and frame orientations (``quat``, ``euler``, ``axisangle``, ``xyaxes``…) are all resolved by MuJoCo,
@@ -225,12 +247,14 @@ def from_mjcf(source) -> Robot:
     the rigid-body part only (armature and springs are not inertial parameters).
 
     Left out, as in ``from_urdf``: contacts, joint limits and actuator control ranges (they are not smooth
-    dynamics: MuJoCo's constraint solver adds them after ``qacc_smooth``). Plain motor actuators are not read as
-    forces: the Robot has no inputs (add them with ``Robot.with_actuators``, scaling by the motor's ``gear``).
+    dynamics: MuJoCo's constraint solver adds them after ``qacc_smooth``). Actuator forces are not read: the
+    Robot has no inputs (add them with ``Robot.with_actuators``, scaling by the motor's ``gear``); an actuator's
+    own ``armature`` and ``damping`` (a reflected rotor, ``a g²`` and ``d g²`` on its joint) are. An actuator that
+    acts at zero control (a position or velocity servo's bias, activation dynamics) is refused, unless
+    ``ignore_actuators=True``: the Robot is then MuJoCo's model with ``<flag actuation="disable">``.
     Refused with a ``ValueError`` naming the element: ball joints, ``frictionloss``, polynomial damping or
     stiffness, damping/armature/stiffness on a free joint, tendons with stiffness, damping, friction or armature
-    (others only transmit actuators), equality constraints, flex bodies, plugins, fluid forces, ``gravcomp``, and
-    actuators that act at zero control (biased servos, activation dynamics).
+    (others only transmit actuators), equality constraints, flex bodies, plugins, fluid forces and ``gravcomp``.
     """
     mujoco = _import_mujoco()
     m, where = _compile(mujoco, source)
@@ -238,6 +262,7 @@ def from_mjcf(source) -> Robot:
     bnames = _names(m, "body", m.nbody, link_names)
     jnames = _names(m, "joint", m.njnt, joint_names)
     _refuse_unsupported(mujoco, m, where, jnames)
+    actuator_armature, actuator_damping = _actuators(mujoco, m, where, jnames, ignore_actuators)
 
     def chain(b: int) -> list[int]:
         return list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] else []
@@ -264,13 +289,13 @@ def from_mjcf(source) -> Robot:
     armature, stiffness, springref, expected = [], [], [], []
     for b in range(1, m.nbody):
         parent, ids = bnames[m.body_parentid[b]], chain(b)
-        free = bool(ids) and m.jnt_type[ids[0]] == mujoco.mjtJoint.mjJNT_FREE
+        free = bool(ids) and int(m.jnt_type[ids[0]]) == mujoco.mjtJoint.mjJNT_FREE
         # the body frame before its joints, in its parent's frame; MuJoCo places a free body by qpos alone
         # (body_pos and body_quat only give qpos0), and only a top-level body has one
         frame = _IDENTITY if free else (_quat_matrix(mujoco, m.body_quat[b]), np.asarray(m.body_pos[b], float))
         # the link that carries the body has MuJoCo's body frame, so that its inertial parameters are MuJoCo's:
         # after a hinge about an offset point, a fixed joint takes the carried (1, −p_j) out
-        last_hinge = bool(ids) and m.jnt_type[ids[-1]] == mujoco.mjtJoint.mjJNT_HINGE
+        last_hinge = bool(ids) and int(m.jnt_type[ids[-1]]) == mujoco.mjtJoint.mjJNT_HINGE
         origin_after = last_hinge and bool(np.any(m.jnt_pos[ids[-1]]))
         current = parent
         if (b in entered and ids) or not ids:  # (a body without joints enters through its weld, named key[b])
@@ -299,12 +324,12 @@ def from_mjcf(source) -> Robot:
                     jk, frame = ("revolute" if m.jnt_limited[j] else "continuous"), (np.eye(3), -p_j)
                 else:  # slide
                     origin, jk, frame = _compose(frame, (np.eye(3), -ref * a)), "prismatic", _IDENTITY
-                damping = float(m.dof_damping[d]) if damper_on else 0.0
+                damping = float(m.dof_damping[d] + actuator_damping[j]) if damper_on else 0.0
                 limits = dict(zip(("lower", "upper"), map(float, m.jnt_range[j]))) if m.jnt_limited[j] else {}
                 joints.append(Joint(jnames[j], jk, current, child, tuple(origin[1]), _rpy(origin[0]), tuple(a),
                                     damping, **limits))  # fmt: skip
                 expected.append(jnames[j])
-                armature.append(float(m.dof_armature[d]))
+                armature.append(float(m.dof_armature[d] + actuator_armature[j]))
                 stiffness.append(float(m.jnt_stiffness[j]) if spring_on else 0.0)
                 springref.append(float(m.qpos_spring[adr]))
             current = child
@@ -320,7 +345,7 @@ def from_mjcf(source) -> Robot:
 
     q0 = np.asarray(m.qpos0, dtype=float).copy()
     for j in range(m.njnt):
-        if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+        if int(m.jnt_type[j]) == mujoco.mjtJoint.mjJNT_FREE:
             k = int(m.jnt_qposadr[j])
             q0[k + 3 : k + 7] = np.roll(q0[k + 3 : k + 7], -1)  # (w, x, y, z) -> (x, y, z, w)
     gravity = (0.0, 0.0, 0.0) if _disabled(mujoco, m, "mjDSBL_GRAVITY") else tuple(float(g) for g in m.opt.gravity)
