@@ -178,30 +178,33 @@ def test_free_body_matches_mujoco():
 
 PENDULUM = """
 <mujoco model="pendulum">
-  <option><flag gravity="{gravity}"/></option>
+  <compiler angle="radian"/>
+  <option><flag {flag}/></option>
   <worldbody><body name="bob" pos="0 0 1">
-    <joint name="swing" type="hinge" axis="0 1 0" pos="0 0 0.5"/><geom type="sphere" size=".1" mass="2"/>
+    <joint name="swing" type="hinge" axis="0 1 0" pos="0 0 0.5" stiffness="3" springref="0.2" damping="0.4"/>
+    <geom type="sphere" size=".1" mass="2"/>
   </body></worldbody>
   <actuator><motor joint="swing" gear="3"/></actuator>
 </mujoco>
 """
 
 
-@pytest.mark.parametrize("gravity", ["enable", "disable"])
-def test_gravity_flag_and_motor(gravity):
-    """A ball (mass m, radius r) hung l = 0.5 below its pivot: q̈ = −m g l sin q / (m l² + ⅖ m r²), with a motor
-    that exerts no force at zero control; ``<flag gravity="disable">`` gives zero gravity, q̈ = 0 (both as MuJoCo's
-    qacc_smooth)."""
-    xml = PENDULUM.format(gravity=gravity)
+@pytest.mark.parametrize("disabled", [None, "gravity", "spring", "damper"])
+def test_pendulum_with_spring_damper_and_flags(disabled):
+    """A ball (mass m, radius r) hung l = 0.5 below its pivot on a spring κ about q^s, damped by d, with a motor
+    that exerts no force at zero control: q̈ = −(m g l sin q + κ (q − q^s) + d q̇) / (m l² + ⅖ m r²), and each of
+    ``<flag gravity|spring|damper="disable">`` drops its term (all as MuJoCo's qacc_smooth)."""
+    xml = PENDULUM.format(flag=f'{disabled}="disable"' if disabled else "")
     robot = mb.from_mjcf(xml.encode())
     m = mujoco.MjModel.from_xml_string(xml)
     q, v = np.array([[0.7]]), np.array([[0.3]])
     _, acc_ref = _mujoco_reference(m, q, v)
     acc = jl.accelerations(robot)(jnp.asarray(q[0]), jnp.asarray(v[0]), 0.0)
-    m_, l, r = 2.0, 0.5, 0.1
-    closed = -m_ * 9.81 * l * np.sin(0.7) / (m_ * l**2 + 0.4 * m_ * r**2) if gravity == "enable" else 0.0
-    np.testing.assert_allclose(acc[0], closed, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(acc, acc_ref[0], rtol=1e-12, atol=1e-12)
+    mass, l, r, kappa, rest, d = 2.0, 0.5, 0.1, 3.0, 0.2, 0.4
+    torque = {"gravity": mass * 9.81 * l * np.sin(0.7), "spring": kappa * (0.7 - rest), "damper": d * 0.3}
+    closed = -sum(t for name, t in torque.items() if name != disabled) / (mass * l**2 + 0.4 * mass * r**2)
+    np.testing.assert_allclose(acc[0], closed, rtol=1e-12)
+    np.testing.assert_allclose(acc, acc_ref[0], rtol=1e-12)
 
 
 SERVO = """
