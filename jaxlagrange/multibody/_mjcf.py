@@ -241,6 +241,11 @@ def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
     rates of its 7 coordinates; ``state_from_mujoco`` and ``state_to_mujoco`` convert. ``q0`` is MuJoCo's
     ``qpos0``. Gravity is ``<option gravity>`` (zero when disabled by ``<flag gravity="disable">``).
 
+    Each body is a link of its name in MuJoCo's body frame, so ``robot.inertials[body]`` holds MuJoCo's body mass,
+    centre of mass and inertia (as standard parameters about that frame). A body with several joints, or whose last
+    hinge turns about an offset point, also has massless links ``body:joint`` between them; ``body:entry`` links
+    keep MuJoCo's order of the coordinates.
+
     The Lagrangian is the rigid bodies' ``T − V`` plus the joints' armature ``½ a q̇²`` (a rotor inertia, as in
     MuJoCo's mass matrix) and springs ``−½ κ (q − q^s)²`` (``stiffness``, ``springref``); ``damping`` gives the
     forces ``−d q̇``. The accelerations are then MuJoCo's ``qacc_smooth`` with zero controls. ``regressor`` covers
