@@ -200,9 +200,12 @@ def _rpy(R: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    return np.cos(angle) * np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * np.outer(axis, axis)
+def _axis_rotation(mujoco, axis: np.ndarray, angle: float) -> np.ndarray:
+    """``Rot(axis, angle)`` in float64 NumPy, by MuJoCo's own conversion (the constant geometry stays out of jnp,
+    whose default dtype may be float32)."""
+    quat = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(quat, np.asarray(axis, dtype=float), float(angle))
+    return _quat_matrix(mujoco, quat)
 
 
 def _compose(A, B):
@@ -325,7 +328,7 @@ def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
                 ref = float(m.qpos0[adr])
                 if kind == mujoco.mjtJoint.mjJNT_HINGE:
                     p_j = np.asarray(m.jnt_pos[j], dtype=float)
-                    origin = _compose(frame, (_axis_rotation(a, -ref), p_j))
+                    origin = _compose(frame, (_axis_rotation(mujoco, a, -ref), p_j))
                     jk, frame = ("revolute" if m.jnt_limited[j] else "continuous"), (np.eye(3), -p_j)
                 else:  # slide
                     origin, jk, frame = _compose(frame, (np.eye(3), -ref * a)), "prismatic", _IDENTITY
