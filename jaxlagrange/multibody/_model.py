@@ -40,6 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._dynamics import el_terms
+from .._problem import make_problem
 from .._system import System
 from . import _recursive
 from ._spatial import (
@@ -312,14 +314,19 @@ class Model:
     def euler_lagrange_terms(self) -> Callable | None:
         """``(q, q̇, t) -> (M, f)`` of ``M q̈ = f`` (no forces) by Newton–Euler on the tree (``_recursive``), which
         the engine uses in place of autodiff of ``L`` (the same terms, from one pass out and back per column);
-        ``None`` for a tree with a free joint, which autodiff handles."""
+        ``None`` for a tree with a free joint, which autodiff handles. An ``extra`` term's share is added by autodiff."""
         if not _recursive.supported(self.tree):
             return None
         return self._recursive_terms
 
     def _recursive_terms(self, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
-        return _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot, t)
+        M, f = _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot, t)
+        if self.extra is None:
+            return M, f
+        # the extra term is small (rotor inertias, springs): its terms by autodiff, added (EL is linear in L)
+        Me, fe = el_terms(make_problem(self.extra), q, qdot, t)
+        return M + Me, f + fe
 
     def frames(self, q) -> list:
         """``[(R_i, p_i)]`` of every link, in ``tree.links`` order."""
