@@ -9,10 +9,15 @@ same equations hand-written in JAX as a user would (``lax.scan`` RK4 and ``jnp.l
 an explicit 2×2 solve, because a LAPACK solve inside ``vmap`` + ``scan`` can deadlock XLA:CPU on 2 cores; the
 batched chain sets ``--xla_cpu_enable_concurrency_optimized_scheduler=false`` for its hand-written column).
 
-Every cell runs in a fresh process with a time limit, so each compile figure is a first compile and a hang shows
-as a timeout. Compile time is the first call's CPU time less a steady call's (tracing, lowering and XLA's compile;
-CPU seconds, because on a shared machine a single-threaded compile's wall time measures the load); run time is
-the wall-clock median of steady calls.
+Each row runs in a fresh process, its cells one after another, each cell with functions of its own (Lagrangian,
+forces, loss and loop defined anew), so no cell reuses another's traces or compiled programs. Before the first
+cell the process runs a short ``simulate`` and ``jit(grad)`` of a quadratic Lagrangian of the row's shape
+(``prime``), so the process's one-time costs (about 0.3 CPU-s: the first eager operations, the compiler's start-up)
+fall on no cell; ``--fresh`` runs every cell in its own process unprimed instead, to compare. A cell that runs past
+``--timeout`` shows as a timeout and the row goes on in a new process. Compile time is the first call's CPU time
+less a steady call's (tracing, lowering and XLA's compile; CPU seconds, because on a shared machine a
+single-threaded compile's wall time measures the load); run time is the wall-clock median of 3 to 5 steady calls
+(3 once they have taken a second).
 
     python benchmarks/workloads.py            # the matrix (under 10 minutes on 2 idle cores)
     python benchmarks/workloads.py --rows swing   # rows whose name contains "swing"
@@ -23,8 +28,11 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import queue
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -69,6 +77,8 @@ OPTIONS = {
 TRIG = {"free", "smooth", "inputs", "controls", "chain8"}  # systems whose L calls sin/cos
 KNOTS = 50
 A = 0.5
+# steady calls per cell (``_steady``)
+MIN_CALLS, MAX_CALLS, STEADY_S = 3, 5, 1.0
 
 
 def columns(system: str, mode: str) -> list[str]:
@@ -84,20 +94,57 @@ def columns(system: str, mode: str) -> list[str]:
     return cols + ["hand"]
 
 
-# --- one cell (in its own process) --------------------------------------------------------------------------------
+# --- one cell (in its row's process) --------------------------------------------------------------------------------
 
 
-def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str, repeats: int) -> dict:
+_SPY: list = []  # the routes ``_route.decide`` returned in this process (the first one of a cell is its route)
+
+
+def _setup():
+    """Once per process: the configuration a user sets (x64, one CPU device per core), and a spy on the route."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
     jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)  # as the README tells users (and run.py does)
+    sys.path.insert(0, HERE)
+    try:  # the route the engine took (an option that takes the default's route is not run again)
+        from jaxlagrange import _route
+
+        real_decide = _route.decide
+
+        def spy(w, **kw):
+            r = real_decide(w, **kw)
+            _SPY.append(r.__dict__)
+            return r
+
+        _route.decide = spy
+    except ImportError:  # an engine from before _route (--before)
+        pass
+
+
+def _steady(f, args) -> tuple[float, float]:
+    """Median wall and CPU time of steady calls: at least ``MIN_CALLS``, at most ``MAX_CALLS``, and no more once
+    the calls so far have taken ``STEADY_S`` (a long run's median of 3 is as good as a short one's of 7)."""
+    import jax
+    import numpy as np
+
+    times, cpus = [], []
+    while len(times) < MAX_CALLS and (len(times) < MIN_CALLS or sum(times) < STEADY_S):
+        t, c = time.perf_counter(), time.process_time()
+        jax.block_until_ready(f(*args))
+        times.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return float(np.median(times)), float(np.median(cpus))
+
+
+def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str) -> dict:
+    """One cell: every function it traces (Lagrangian, forces, loss, hand-written loop) is defined here, so a
+    cell shares no traced or compiled function with the cells run before it in the same process."""
+    import jax
     import jax.numpy as jnp
     import numpy as np
-    from jax.tree_util import Partial
-
-    sys.path.insert(0, HERE)
     import routes as R
+    from jax.tree_util import Partial
 
     import jaxlagrange as jl
     from jaxlagrange import _simulate
@@ -105,22 +152,10 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str,
     G = R.G
     T = steps * dt
     options = dict(OPTIONS.get(column, {}))
+    _simulate._FORCED.clear()
     if "route" in options:
         _simulate._FORCED["route"] = options.pop("route")
-    decided = []
-    try:  # the route the engine took (for the driver: an option that equals the default is not run again)
-        from jaxlagrange import _route
-
-        real_decide = _route.decide
-
-        def spy(w, **kw):
-            r = real_decide(w, **kw)
-            decided.append(r.__dict__)
-            return r
-
-        _route.decide = spy
-    except ImportError:  # an engine from before _route (--before)
-        pass
+    del _SPY[:]
 
     # --- the physics, as the engine sees it ---
     # every Lagrangian and force is one function for all calls, its parameters the data of a Partial: a new
@@ -270,13 +305,9 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str,
     t, c = time.perf_counter(), time.process_time()
     out = jax.block_until_ready(f(*args))
     first, first_cpu = time.perf_counter() - t, time.process_time() - c
-    times, cpus = [], []
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        jax.block_until_ready(f(*args))
-        times.append(time.perf_counter() - t)
-        cpus.append(time.process_time() - c)
-    run, run_cpu = float(np.median(times)), float(np.median(cpus))
+    decided = list(_SPY)
+    run, run_cpu = _steady(f, args)
+    _simulate._FORCED.clear()
     leaves = jax.tree_util.tree_leaves(out)
     value = float(sum(jnp.sum(jnp.asarray(x, jnp.float64)) for x in leaves))
     # compile in CPU seconds (what the first call spent beyond a steady one): on a shared machine the wall clock
@@ -284,6 +315,30 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str,
     return {"run_ms": 1e3 * run, "run_cpu_ms": 1e3 * run_cpu, "compile_s": max(first_cpu - run_cpu, 0.0),
             "compile_wall_s": max(first - run, 0.0), "value": value,
             "route": decided[0] if decided else None}
+
+
+def prime(system: str, batch: int):
+    """Pay the costs a process pays once, before any cell: a short eager ``simulate`` and a ``jit(grad)`` of a
+    Lagrangian of the row's shape with no ``sin``/``cos`` (its own functions: no cell reuses them), so that each
+    cell's compile figure is its own (a first cell would otherwise carry the first eager operations and the
+    compiler's start-up; measured in RESULTS.md)."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxlagrange as jl
+
+    n = 8 if system == "chain8" else 2
+    q0 = jnp.full((batch, n) if batch > 1 else (n,), 0.1)
+
+    def L(q, v, t):
+        return 0.5 * jnp.sum(v**2) - 0.5 * jnp.sum(q**2)
+
+    def final(q0):
+        tr = jl.simulate(L, q0, jnp.zeros_like(q0), dt=1e-2, steps=4, save_every=4)
+        return jnp.sum(tr.q[..., -1, :] ** 2)
+
+    jax.block_until_ready(final(q0))
+    jax.block_until_ready(jax.jit(jax.grad(final))(q0))
 
 
 # --- the driver ---------------------------------------------------------------------------------------------------
@@ -304,24 +359,89 @@ def same_as_default(column: str, d: dict | None) -> bool:
     }.get(column, False)
 
 
-def run_cell(row, column: str, timeout: float, before: str | None = None) -> dict:
-    name, system, batch, steps, dt, mode = row
-    repeats = 3 if batch >= 4096 else 7
+def row_process(system: str, batch: int, steps: int, dt: float, mode: str, cols: list, default_route, primed):
+    """The cells of one row, in this process, one JSON line each as it finishes (``"same"``: the column takes
+    the default's route, not run again)."""
+    _setup()
+    if primed:
+        prime(system, batch)
+    for column in cols:
+        if same_as_default(column, default_route):
+            r = {"same": True}
+        else:
+            try:
+                r = cell(system, batch, steps, dt, mode, column)
+            except Exception as e:  # noqa: BLE001 - the table shows the failure, the other cells still run
+                r = {"error": f"{type(e).__name__}: {e}".splitlines()[0][:120]}
+        if column == "default" and "route" in r:
+            default_route = r["route"]
+        print(json.dumps({"column": column, **r}), flush=True)
+
+
+def xla_flags(row, column: str) -> str | None:
+    """The ``XLA_FLAGS`` a cell needs (set before JAX starts, so such a cell runs in its own process)."""
+    _, system, batch, *_ = row
+    if column == "hand" and system == "chain8" and batch > 1:  # LAPACK in vmap + scan: the deadlock, on 2 cores
+        return "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+    return None
+
+
+def _pump(stream, lines: queue.Queue):
+    """Every line of ``stream`` into ``lines``, then ``None``."""
+    for line in stream:
+        lines.put(line)
+    lines.put(None)
+
+
+def run_row(row, cols: list, timeout: float, fresh: bool = False, before: str | None = None,
+            default_route=None) -> dict:
+    """The cells of ``row`` for ``cols``: in one fresh process (``fresh``: one process per cell), each cell given
+    ``timeout`` seconds (a cell that runs past it is reported as a timeout and the rest run in a new process)."""
+    alone = [c for c in cols if fresh or xla_flags(row, c)]
+    if len(cols) > 1 and alone:
+        first = [c for c in cols if c not in alone] or alone[:1]
+        out = run_row(row, first, timeout, fresh, before, default_route)
+        route = out.get("default", {}).get("route", default_route)
+        for c in cols:
+            if c not in out:
+                out.update(run_row(row, [c], timeout, fresh, before, route))
+        return out
+    _, system, batch, steps, dt, mode = row
     env = dict(os.environ)
     if before:  # an older engine's package folder, first on the path
         env["PYTHONPATH"] = before + os.pathsep + env.get("PYTHONPATH", "")
-    if column == "hand" and system == "chain8" and batch > 1:
-        env["XLA_FLAGS"] = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-    spec = json.dumps([system, batch, steps, dt, mode, column, repeats])
-    try:
-        p = subprocess.run(
-            [sys.executable, __file__, "--cell", spec], capture_output=True, text=True, timeout=timeout, env=env
-        )
-    except subprocess.TimeoutExpired:
-        return {"error": f"timeout {timeout:.0f} s"}
-    if p.returncode != 0:
-        return {"error": (p.stderr.strip().splitlines() or ["?"])[-1][:120]}
-    return json.loads(p.stdout.strip().splitlines()[-1])
+    if xla_flags(row, cols[0]):
+        env["XLA_FLAGS"] = xla_flags(row, cols[0])
+    results, todo = {}, list(cols)
+    while todo:
+        spec = json.dumps([system, batch, steps, dt, mode, todo, default_route, not fresh])
+        t0 = time.time()
+        with tempfile.TemporaryFile("w+") as err:
+            p = subprocess.Popen([sys.executable, __file__, "--row-process", spec], stdout=subprocess.PIPE,
+                                 stderr=err, text=True, env=env)
+            lines: queue.Queue = queue.Queue()
+            threading.Thread(target=_pump, args=(p.stdout, lines), daemon=True).start()
+            while todo:
+                try:
+                    line = lines.get(timeout=timeout)
+                except queue.Empty:
+                    p.kill()
+                    results[todo.pop(0)] = {"error": f"timeout {timeout:.0f} s"}
+                    break
+                if line is None:  # the process died: its last words go to the cell it was running
+                    p.wait()
+                    err.seek(0)
+                    results[todo.pop(0)] = {"error": (err.read().strip().splitlines() or ["?"])[-1][:120]}
+                    break
+                r = json.loads(line)
+                r["wall_s"], t0 = time.time() - t0, time.time()
+                c = r.pop("column")
+                results[c] = r
+                todo.remove(c)
+                if "route" in results.get("default", {}):
+                    default_route = results["default"]["route"]
+            p.wait()
+    return results
 
 
 def fmt(r: dict) -> str:
@@ -348,7 +468,7 @@ def verdict(results: dict) -> str:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cell")
+    ap.add_argument("--row-process", help=argparse.SUPPRESS)
     ap.add_argument("--rows", default="")
     ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--skip", type=int, default=0, help="leave out the first SKIP rows")
@@ -356,9 +476,11 @@ def main():
     ap.add_argument("--timeout", type=float, default=120)
     ap.add_argument("--json", default=None, help="also write the raw results here")
     ap.add_argument("--before", default=None, help="a folder holding an older jaxlagrange: its default as a column")
+    ap.add_argument("--fresh", action="store_true",
+                    help="each cell in its own process, not primed (slower; for comparing the compile figures)")
     args = ap.parse_args()
-    if args.cell:
-        print(json.dumps(cell(*json.loads(args.cell))))
+    if args.row_process:
+        row_process(*json.loads(args.row_process))
         return
     start = time.time()
     rows = [r for r in ROWS[args.skip :] if args.rows in r[0] and (args.batch is None or r[2] == args.batch)]
@@ -368,14 +490,9 @@ def main():
     table, raw = [], []
     for row in rows:
         cols = [c for c in columns(row[1], row[5]) if want is None or c in want]
-        res = {}
-        for c in cols:
-            if same_as_default(c, res.get("default", {}).get("route")):
-                res[c] = {"same": True}
-            else:
-                res[c] = run_cell(row, c, args.timeout)
+        res = run_row(row, cols, args.timeout, args.fresh)
         if args.before:
-            res["before"] = run_cell(row, "default", args.timeout, args.before)
+            res["before"] = run_row(row, ["default"], args.timeout, args.fresh, args.before)["default"]
         raw.append({"row": row, "results": res})
         cells = [fmt(res[c]) if c in res else "" for c in allcols]
         line = f"| {row[0]} | {row[2]} | {row[3]} | " + " | ".join(cells) + f" | {verdict(res)} |"
