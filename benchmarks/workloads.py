@@ -16,8 +16,8 @@ cell the process runs a short ``simulate`` and ``jit(grad)`` of a quadratic Lagr
 fall on no cell; ``--fresh`` runs every cell in its own process unprimed instead, to compare. A cell that runs past
 ``--timeout`` shows as a timeout and the row goes on in a new process. Compile time is the first call's CPU time
 less a steady call's (tracing, lowering and XLA's compile; CPU seconds, because on a shared machine a
-single-threaded compile's wall time measures the load); run time is the wall-clock median of 3 to 5 steady calls
-(3 once they have taken a second).
+single-threaded compile's wall time measures the load); run time is the fastest of the steady calls that fill
+half a second (3 to 50 calls; the median is in ``--json``).
 
     python benchmarks/workloads.py            # the matrix (under 10 minutes on 2 idle cores)
     python benchmarks/workloads.py --rows swing   # rows whose name contains "swing"
@@ -78,7 +78,7 @@ TRIG = {"free", "smooth", "inputs", "controls", "chain8"}  # systems whose L cal
 KNOTS = 50
 A = 0.5
 # steady calls per cell (``_steady``)
-MIN_CALLS, MAX_CALLS, STEADY_S = 3, 5, 1.0
+MIN_CALLS, MAX_CALLS, STEADY_S = 3, 50, 0.5
 
 
 def columns(system: str, mode: str) -> list[str]:
@@ -122,9 +122,11 @@ def _setup():
         pass
 
 
-def _steady(f, args) -> tuple[float, float]:
-    """Median wall and CPU time of steady calls: at least ``MIN_CALLS``, at most ``MAX_CALLS``, and no more once
-    the calls so far have taken ``STEADY_S`` (a long run's median of 3 is as good as a short one's of 7)."""
+def _steady(f, args) -> dict:
+    """Steady calls until they have taken ``STEADY_S`` (at least ``MIN_CALLS``, at most ``MAX_CALLS``): the
+    fastest one's wall and CPU time, and the median wall time. The fastest call is the figure: on a shared machine
+    a call that another process interrupts is slower by the interruption, so the median of a few milliseconds'
+    calls measures the load (measured: the median of the same program moved 2-4× between cells at load 5)."""
     import jax
     import numpy as np
 
@@ -134,7 +136,8 @@ def _steady(f, args) -> tuple[float, float]:
         jax.block_until_ready(f(*args))
         times.append(time.perf_counter() - t)
         cpus.append(time.process_time() - c)
-    return float(np.median(times)), float(np.median(cpus))
+    best = int(np.argmin(times))
+    return {"run": times[best], "run_cpu": cpus[best], "median": float(np.median(times)), "calls": len(times)}
 
 
 def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str) -> dict:
@@ -306,13 +309,15 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str)
     out = jax.block_until_ready(f(*args))
     first, first_cpu = time.perf_counter() - t, time.process_time() - c
     decided = list(_SPY)
-    run, run_cpu = _steady(f, args)
+    steady = _steady(f, args)
+    run, run_cpu = steady["run"], steady["run_cpu"]
     _simulate._FORCED.clear()
     leaves = jax.tree_util.tree_leaves(out)
     value = float(sum(jnp.sum(jnp.asarray(x, jnp.float64)) for x in leaves))
     # compile in CPU seconds (what the first call spent beyond a steady one): on a shared machine the wall clock
     # of a single-threaded compile measures the load more than the compiler
-    return {"run_ms": 1e3 * run, "run_cpu_ms": 1e3 * run_cpu, "compile_s": max(first_cpu - run_cpu, 0.0),
+    return {"run_ms": 1e3 * run, "run_cpu_ms": 1e3 * run_cpu, "median_ms": 1e3 * steady["median"],
+            "calls": steady["calls"], "compile_s": max(first_cpu - run_cpu, 0.0),
             "compile_wall_s": max(first - run, 0.0), "value": value,
             "route": decided[0] if decided else None}
 
