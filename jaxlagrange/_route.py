@@ -10,15 +10,16 @@ choice                            rule (and why)
 ================================  ==================================================================================
 ``route``: ``"entries"`` or       ``"entries"`` (``_entries``: scalar entries, one fused loop) when ``n ≤ 6`` and the
 ``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, except
-                                  for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or forces look up an
-                                  array by a traced index (``lookup``); else ``"arrays"``. A lookup is slow on
-                                  entries: the swing-up gradient (one trajectory, a torque looked up by ``t`` in 50
-                                  knots, 300 steps) ran 20.6 ms on entries against 3.2 ms on arrays, and the
-                                  forward run (3000 steps) compiled in 2.8 against 1.9 CPU-s. Without a lookup
-                                  entries win under ``grad`` too (a smooth torque, 1000 steps: 18.8 against 32 ms,
-                                  compile 3.2 against 5.9 CPU-s; ``controls=``: 6.3 against 17.8 ms). From 16
-                                  trajectories on, entries with the polynomials (at 4096, 4× faster than arrays
-                                  under ``grad``).
+                                  under reverse mode for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or
+                                  forces look up an array by a traced index (``lookup``); else ``"arrays"``. A
+                                  lookup's transpose is slow on entries: the swing-up gradient (one trajectory, a
+                                  torque looked up by ``t`` in 50 knots, 300 steps) ran 19.7 ms on entries against
+                                  2.6 ms on arrays. Forward, entries win with a lookup too (3000 steps: 8.3 against
+                                  17 ms, compile 2.2 against 1.4-1.7 CPU-s, side by side; ``jacfwd`` in two
+                                  parameters, 1000 steps: 3.1 against 3.9 ms, compile 3.6-3.9 against 2.8-3.0).
+                                  Without a lookup entries win under ``grad`` too (a smooth torque, 1000 steps:
+                                  3.2 against 11.4 ms, compile 2.3 against 4.7 CPU-s). From 16 trajectories on,
+                                  entries with the polynomials (at 4096, 6× faster than arrays under ``grad``).
 ``fast_math`` (``None``)          on when the backend is a CPU, the dtype has the polynomial path, ``L`` or the
                                   forces call ``sin``/``cos``, the route is ``"entries"``, the run is not under an
                                   outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths),
@@ -30,10 +31,16 @@ choice                            rule (and why)
                                   (``_motion._staged``); they pay only with the polynomials (see ``_simulate``).
 ``checkpoint`` (``None``)         reverse mode recomputes each step next to its transpose (``jax.checkpoint`` on the
                                   step) and, while the carried states of the whole run fit in ``_FLAT_BYTES``, keeps
-                                  one state per step in one flat scan; beyond, segments of ``√steps`` steps (nested,
+                                  one state per step in one flat scan; beyond, and for a run with holonomic
+                                  constraints under reverse mode, segments of ``√steps`` steps (nested,
                                   checkpointed scans) bound the memory by ``O(√steps)`` states. Measured on the
-                                  swing-up gradient (one trajectory, 300 steps): per-step recompute 3.2 ms, √
-                                  segments 9.6 ms, storing every step's intermediates (``checkpoint=False``) 21.7 ms.
+                                  swing-up gradient (one trajectory, 300 steps): per-step recompute 2.6 ms, √
+                                  segments 3.5 ms, storing every step's intermediates (``checkpoint=False``) 3.2 ms
+                                  (compile 4.4, 5.2 and 4.5 CPU-s); one trajectory of the double pendulum, 1000
+                                  steps: flat and √ within 10 % (3.2-4.3 against 3.5-4.0 ms), compile 2.3-2.9
+                                  against 2.6-3.8 CPU-s. The projecting Cartesian pendulum, one trajectory: √
+                                  segments 1.6 against 2.3-2.4 ms flat at 1000 steps and 0.48 against 0.72 ms at
+                                  300 (side by side), compile +0.2-0.3 CPU-s.
 ================================  ==================================================================================
 
 A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop.
@@ -68,7 +75,7 @@ class Workload:
     ``sin``/``cos``; ``lookup``: they index an array by a traced value (``gather``, ``dynamic_slice``: a table looked
     up by ``t``); ``fast_dtype``: the state's dtype has the polynomial path on this backend (a CPU);
     ``reverse``: traced under ``grad``/``vjp``; ``batched``: traced under an outer ``vmap``; ``entrywise``: the
-    method can carry a batch as one array per coordinate."""
+    method can carry a batch as one array per coordinate; ``constrained``: the run has holonomic constraints."""
 
     batch: int
     steps: int
@@ -82,6 +89,7 @@ class Workload:
     reverse: bool = False
     batched: bool = False
     entrywise: bool = True
+    constrained: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +123,7 @@ def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route
     table decides), ``route`` forces ``"entries"`` or ``"arrays"`` (benchmarks and tests)."""
     if route is None:
         # asked for, the polynomials bring their route along (they exist on the entry route only)
-        one = w.lookup and w.batch < _FAST_MIN_BATCH and fast_math is not True
+        one = w.lookup and w.reverse and w.batch < _FAST_MIN_BATCH and fast_math is not True
         route = "entries" if entries_fit(w.n, w.size) and not one else "arrays"
     if fast_math is None:
         fast_math = w.fast_dtype and not w.batched and w.batch >= _FAST_MIN_BATCH
@@ -130,7 +138,7 @@ def _checkpoint_plan(w: Workload, checkpoint) -> tuple[int | None, int | None, b
                                and checkpoint == 0):
         return None, None, False
     if checkpoint is None:
-        if w.steps * w.batch * w.state_bytes <= _FLAT_BYTES:
+        if w.steps * w.batch * w.state_bytes <= _FLAT_BYTES and not (w.constrained and w.reverse):
             return None, None, True
         checkpoint = True
     if checkpoint is True:

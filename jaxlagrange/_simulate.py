@@ -534,6 +534,7 @@ def simulate(
         reverse=is_reverse(qf, vf, t0, dt, problem, U),
         batched=batched,
         entrywise=integrator.entrywise,
+        constrained=problem.constraints is not None,
     )
 
     def route_of(run_steps: int, every: int = save_every) -> _route.Route:

@@ -118,7 +118,17 @@ def test_simulate_asks_the_table_with_the_transform_it_runs_under(monkeypatch):
     assert [(w.reverse, w.batched) for w in seen] == [(False, False), (True, False), (False, False), (False, True)]
 
 
-def test_a_table_looked_up_by_t_takes_arrays_for_a_small_batch_only():
-    assert decide(Workload(batch=1, steps=3000, save_every=1, lookup=True, **DP)).route == "arrays"
-    r = decide(Workload(batch=64, steps=1000, save_every=1, lookup=True, **DP))
+def test_a_table_looked_up_by_t_takes_arrays_for_a_small_batch_under_reverse_mode_only():
+    assert decide(Workload(batch=1, steps=3000, save_every=1, lookup=True, reverse=True, **DP)).route == "arrays"
+    # forward, the lookup's cost is a gather: entries stay faster
+    assert decide(Workload(batch=1, steps=3000, save_every=1, lookup=True, **DP)).route == "entries"
+    r = decide(Workload(batch=64, steps=1000, save_every=1, lookup=True, reverse=True, **DP))
     assert (r.route, r.fast_math) == ("entries", True)
+
+
+def test_constrained_runs_take_sqrt_segments_under_reverse_mode_only():
+    w = dict(batch=1, steps=1000, save_every=1000, constrained=True, **DP)
+    r = decide(Workload(reverse=True, **w))
+    assert r.remat and r.chunk is not None and 15 <= r.chunk <= 63
+    r = decide(Workload(**w))  # forward: one flat scan
+    assert (r.block, r.chunk) == (None, None)
