@@ -430,13 +430,15 @@ def simulate(
         (any invertible ``M``), ``"pinv"`` (least squares).
       checkpoint: reverse-mode (``jax.grad``, ``jax.vjp``) memory against time. ``None`` (default): each step is
         recomputed next to its transpose instead of storing its intermediates, and while the carried states of the
-        whole run fit in 4 MB (one double pendulum: 1.3·10⁵ steps) one state per step is kept; beyond, the run is
-        cut into segments of ``√steps`` steps and one state per segment is kept, recomputing one segment at a time
-        (peak memory ``∝ √steps`` beyond the saved outputs, for one extra forward pass). ``True``: those segments
-        always; an int ``c``: segments of ``c`` steps. ``False``: store every step's intermediates (memory
-        ``∝ steps``). Measured (``benchmarks/workloads.py``): the default is the fastest or within noise of it on
-        every gradient row; ``False`` is 2–7× slower on XLA:CPU, where storing a step's many small intermediates
-        costs more than recomputing them, and ``True`` costs one more forward pass.
+        whole run fit in 4 MB (one double pendulum: 1.3·10⁵ steps) one state per step is kept; beyond, and for a
+        run with holonomic ``constraints``, the run is cut into segments of ``√steps`` steps and one state per
+        segment is kept, recomputing one segment at a time (peak memory ``∝ √steps`` beyond the saved outputs, for
+        one extra forward pass). ``True``: those segments always; an int ``c``: segments of ``c`` steps.
+        ``False``: store every step's intermediates (memory ``∝ steps``). Measured (``benchmarks/workloads.py``):
+        the default is the fastest or within noise of it on every gradient row; ``False`` is 1.0–1.2× slower on
+        the swing-up and the chain of 8 and 3–8× on the others (XLA:CPU stores a step's many small intermediates
+        more slowly than it recomputes them); ``True`` is within 10 % of the flat scan for one double pendulum
+        and 1.4× faster for the projecting pendulum (hence the default there).
       check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running. Values that
         are traced (under ``jit``/``grad``/``vmap``, or closed over by ``L``) are skipped, never an error.
       progress: ``None``/``False`` (default), ``True`` for a tqdm bar, or a meter (``jl.TqdmProgressMeter(...)``):
@@ -452,8 +454,8 @@ def simulate(
         than XLA:CPU's float64 calls. A step in which one of them is out of range (``|x| > 10⁶``, NaN, inf) is redone
         exactly for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU for
         batches of at least 16 trajectories per device, also under ``jit``, ``grad`` and ``jvp``; off for smaller
-        batches (there the per-step redo and staging cost more than the polynomials save, and a gradient takes the
-        array route) and under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``). ``True``: on
+        batches (there the per-step redo and staging cost more than the polynomials save, and a gradient whose
+        forces look up a table by ``t`` takes the array route) and under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``). ``True``: on
         wherever the scalar-entry route can take ``L`` (under ``grad`` too); ``False``: off. The whole decision is
         the table in ``jaxlagrange/_route.py``.
       controls: a piecewise-constant input ``U``, shape ``(K, k)`` (``K`` knots of ``k`` inputs, shared by the
