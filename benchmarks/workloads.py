@@ -155,9 +155,10 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str)
     G = R.G
     T = steps * dt
     options = dict(OPTIONS.get(column, {}))
-    _simulate._FORCED.clear()
+    forced = getattr(_simulate, "_FORCED", {})  # an engine from before the route table (--before) has none
+    forced.clear()
     if "route" in options:
-        _simulate._FORCED["route"] = options.pop("route")
+        forced["route"] = options.pop("route")
     del _SPY[:]
 
     # --- the physics, as the engine sees it ---
@@ -311,7 +312,7 @@ def cell(system: str, batch: int, steps: int, dt: float, mode: str, column: str)
     decided = list(_SPY)
     steady = _steady(f, args)
     run, run_cpu = steady["run"], steady["run_cpu"]
-    _simulate._FORCED.clear()
+    forced.clear()
     leaves = jax.tree_util.tree_leaves(out)
     value = float(sum(jnp.sum(jnp.asarray(x, jnp.float64)) for x in leaves))
     # compile in CPU seconds (what the first call spent beyond a steady one): on a shared machine the wall clock
