@@ -25,7 +25,11 @@ choice                            rule (and why)
                                   outer ``vmap`` (its redo ``cond`` becomes a ``select`` that runs both paths),
                                   and the batch has at least ``_FAST_MIN_BATCH`` trajectories per device: below,
                                   the per-step redo ``cond`` and the staged ``cond`` s cost more than the
-                                  polynomials save (one trajectory, 300 steps: 11.4 against 0.4 ms).
+                                  polynomials save (one trajectory: a 1000-step forward run 5.4 against 3.5 ms,
+                                  compile 2.4 against 0.9 CPU-s; the swing-up gradient 38 against 2.6 ms). From
+                                  64 trajectories on the polynomials run 1.3-3.8× faster and compile 1.3-7.9 CPU-s
+                                  longer than XLA's ``sin``/``cos`` (their derivatives, the exact redo path and the
+                                  staged units are all compiled): the table takes the speed.
 ``columns`` and ``staged``        with ``fast_math`` on a method that works entrywise: the batch is carried as one
                                   ``(B,)`` array per coordinate and each evaluation of ``q̈`` is its own compiled unit
                                   (``_motion._staged``); they pay only with the polynomials (see ``_simulate``).
