@@ -26,7 +26,7 @@ choice                            rule (and why)
                                   and the batch has at least ``_FAST_MIN_BATCH`` trajectories per device: below,
                                   the per-step redo ``cond`` and the staged ``cond`` s cost more than the
                                   polynomials save (one trajectory: a 1000-step forward run 5.4 against 3.5 ms,
-                                  compile 2.4 against 0.9 CPU-s; the swing-up gradient 38 against 2.6 ms). From
+                                  compile 2.4 against 0.9 CPU-s; its gradient with a torque 15.8 against 3.2 ms). From
                                   64 trajectories on the polynomials run 1.3-3.8× faster and compile 1.3-7.9 CPU-s
                                   longer than XLA's ``sin``/``cos`` (their derivatives, the exact redo path and the
                                   staged units are all compiled): the table takes the speed.

@@ -455,9 +455,9 @@ def simulate(
         exactly for the whole batch. ``None`` (default): on for float64 (and float32, with x64 on) on a CPU for
         batches of at least 16 trajectories per device, also under ``jit``, ``grad`` and ``jvp``; off for smaller
         batches (there the per-step redo and staging cost more than the polynomials save, and a gradient whose
-        forces look up a table by ``t`` takes the array route) and under an outer ``vmap`` (as in ``jl.fit`` and ``jl.sweep``). ``True``: on
-        wherever the scalar-entry route can take ``L`` (under ``grad`` too); ``False``: off. The whole decision is
-        the table in ``jaxlagrange/_route.py``.
+        forces look up a table by ``t`` takes the array route) and under an outer ``vmap`` (as in ``jl.fit`` and
+        ``jl.sweep``). ``True``: on wherever the scalar-entry route can take ``L`` (under ``grad`` too);
+        ``False``: off. The whole decision is the table in ``jaxlagrange/_route.py``.
       controls: a piecewise-constant input ``U``, shape ``(K, k)`` (``K`` knots of ``k`` inputs, shared by the
         batch) or ``(..., K, k)`` (batch axes, broadcast against those of ``q0``). ``steps`` must be a multiple of
         ``K``: knot ``j`` is held over the whole steps ``j·steps/K … (j+1)·steps/K − 1``, so every stage of an RK4
