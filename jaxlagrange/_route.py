@@ -44,7 +44,8 @@ choice                            rule (and why)
                                   steps: flat and √ within 10 % (3.2-4.3 against 3.5-4.0 ms), compile 2.3-2.9
                                   against 2.6-3.8 CPU-s. The projecting Cartesian pendulum, one trajectory: √
                                   segments 1.6 against 2.3-2.4 ms flat at 1000 steps and 0.48 against 0.72 ms at
-                                  300 (side by side), compile +0.2-0.3 CPU-s.
+                                  300 (side by side), compile +0.2-0.3 CPU-s; the same at 3000 steps (9.3-9.7 ms
+                                  both) and for 64 trajectories (22 ms both).
 ================================  ==================================================================================
 
 A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop.
