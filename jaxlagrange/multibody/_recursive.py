@@ -46,14 +46,20 @@ def supported(tree) -> bool:
     return all(kind in ("root", "revolute", "continuous", "prismatic", "fixed") for kind in tree.kinds)
 
 
-def _geometry(tree, q):
+def _trig(tree, q) -> dict:
+    """``{k: (cos q_k, sin q_k)}`` for the coordinates of the joints that turn."""
+    return {tree.starts[i]: (jnp.cos(q[tree.starts[i]]), jnp.sin(q[tree.starts[i]]))
+            for i in range(1, len(tree.links)) if tree.kinds[i] in ("revolute", "continuous")}  # fmt: skip
+
+
+def _geometry(tree, trig):
     """Per link: ``(Ro, po, a, kind, k, Rj)``, the joint's constant origin, axis, kind, coordinate and the joint
-    rotation ``Rj`` (rows of entries; ``None`` unless the joint turns), so the sines and cosines are taken once."""
+    rotation ``Rj`` (rows of entries from ``trig``; ``None`` unless the joint turns)."""
     out = [None]
     for i in range(1, len(tree.links)):
         kind, k = tree.kinds[i], tree.starts[i]
         a = constant_vector(tree.axes[i])
-        Rj = axis_rotation_entries(a, jnp.cos(q[k]), jnp.sin(q[k])) if kind in ("revolute", "continuous") else None
+        Rj = axis_rotation_entries(a, *trig[k]) if kind in ("revolute", "continuous") else None
         out.append((constant_matrix(tree.origins[i][0]), constant_vector(tree.origins[i][1]), a, kind, k, Rj))
     return out
 
@@ -110,39 +116,81 @@ def _inverse_dynamics(tree, geometry, theta, q, qdot, qddot, root_acc):
     return tau
 
 
+# Up to this many scalar operations (about: links × columns) go into one compiled unit; a larger tree is split into
+# units of columns of M (below). Measured on chains of N revolute joints, batch 1024: one unit compiled in 5 s at
+# N = 8, 37 s at N = 16 and over 25 minutes at N = 32 (LLVM's time grows faster than linearly in a unit's size).
+_UNIT_COLUMNS_LINKS = 64
+
+
+def _materialized(runtime, fn):
+    """``fn()`` (a tuple of arrays) as the body of a ``lax.cond`` on the runtime predicate ``runtime`` (NaN
+    otherwise): its outputs are materialized, and the shared values inside it computed once (see
+    ``euler_lagrange_terms``)."""
+
+    def refuse():
+        return jax.tree_util.tree_map(lambda x: jnp.full(x.shape, jnp.nan, x.dtype), jax.eval_shape(fn))
+
+    return jax.lax.cond(runtime, fn, refuse)
+
+
 def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
     """``(M, f)`` with ``M q̈ = f`` the tree's Euler–Lagrange equations without forces, as arrays (module
     docstring); ``theta`` the moving links' standard parameters in ``tree.bodies`` order.
 
-    The entries are computed inside a ``lax.cond`` on ``t`` being finite (NaN otherwise) and stacked outside it.
+    The entries are computed inside ``lax.cond`` s on ``t`` being finite (NaN otherwise) and stacked outside.
     Why: XLA:CPU fuses the whole straight-line program into the fusion that stacks its outputs, and there the
     shared values are recomputed for every path to every output (the xArm 7's ``f`` alone: 4.3 ms per state
     stacked, 1 µs returned as separate values). A conditional's outputs are materialized, so each entry is computed
     once (``_motion._staged`` does the same for a whole evaluation of ``q̈``; ``lax.optimization_barrier`` does
     not, XLA:CPU removes it before fusion). The predicate must be a runtime value for XLA to keep the conditional:
     inside ``simulate`` and ``fit`` ``t`` is; a constant ``t`` under ``jit`` folds it away (same values, slower).
+    A small tree is one conditional; a large one (``_UNIT_COLUMNS_LINKS``) computes the sines and cosines once,
+    then ``f`` and groups of columns of ``M`` in conditionals of their own, so that no compiled unit grows with
+    ``N²``.
     """
     dtype = jnp.result_type(q)
     n = tree.n
     zeros = [0.0] * n
-    upper = [(j, k) for k in range(n) for j in range(k + 1)]
+    theta = tuple(jnp.asarray(x, dtype=dtype) for x in theta)
+    g = jnp.asarray(gravity, dtype=dtype)
+    runtime = jnp.isfinite(t)
+    per_unit = max(1, _UNIT_COLUMNS_LINKS // len(tree.links))
 
-    def entries():
-        th = [jnp.asarray(x, dtype=dtype) for x in theta]
-        g = jnp.asarray(gravity, dtype=dtype)
-        geometry = _geometry(tree, q)
-        bias = _inverse_dynamics(tree, geometry, th, q, [qdot[k] for k in range(n)], zeros, (-g[0], -g[1], -g[2]))
-        cols = [_inverse_dynamics(tree, geometry, th, q, zeros, [float(j == k) for j in range(n)], _ZERO3)
-                for k in range(n)]  # fmt: skip
-        # the upper triangle from column k, mirrored below: M exactly symmetric
-        return tuple(jnp.asarray(x, dtype=dtype) for x in [*bias, *(cols[k][j] for j, k in upper)])
+    def bias(trig):
+        geometry = _geometry(tree, trig)
+        return _inverse_dynamics(tree, geometry, theta, q, [qdot[k] for k in range(n)], zeros, (-g[0], -g[1], -g[2]))
 
-    def refuse():
-        return tuple(jnp.full((), jnp.nan, dtype) for _ in range(n + len(upper)))
+    def columns(trig, ks):
+        """Column ``k`` of ``M`` for ``k`` in ``ks``, its rows ``j ≤ k`` (the upper triangle, mirrored below)."""
+        geometry = _geometry(tree, trig)
+        out = []
+        for k in ks:
+            col = _inverse_dynamics(tree, geometry, theta, q, zeros, [float(j == k) for j in range(n)], _ZERO3)
+            out.extend(col[: k + 1])
+        return out
 
-    out = jax.lax.cond(jnp.isfinite(t), entries, refuse)
-    f = -jnp.stack(out[:n])
+    def scalars(xs):
+        return tuple(jnp.asarray(x, dtype=dtype) for x in xs)
+
+    if per_unit >= n:
+        def one():
+            trig = _trig(tree, q)
+            return scalars([*bias(trig), *columns(trig, range(n))])
+
+        out = _materialized(runtime, one)
+        f, upper = out[:n], out[n:]
+    else:
+        keys = sorted(_trig(tree, q))
+        cs = _materialized(runtime, lambda: scalars(x for k, v in _trig(tree, q).items() for x in v))
+        trig = {k: (cs[2 * j], cs[2 * j + 1]) for j, k in enumerate(keys)}
+        f = _materialized(runtime, lambda: scalars(bias(trig)))
+        upper = []
+        for start in range(0, n, per_unit):
+            ks = range(start, min(n, start + per_unit))
+            upper.extend(_materialized(runtime, lambda ks=ks: scalars(columns(trig, ks))))
     rows = [[None] * n for _ in range(n)]
-    for (j, k), x in zip(upper, out[n:]):
-        rows[j][k] = rows[k][j] = x
-    return jnp.stack([jnp.stack(row) for row in rows]), f
+    it = iter(upper)
+    for k in range(n):
+        for j in range(k + 1):
+            rows[j][k] = rows[k][j] = next(it)
+    return jnp.stack([jnp.stack(row) for row in rows]), -jnp.stack(f)
