@@ -45,10 +45,8 @@ def engine(robot):
     acc = jax.vmap(jl.accelerations(robot), (0, 0, None))
     mesh = Mesh(np.asarray(jax.devices()), ("b",))
     split = PartitionSpec("b")
-    # t is an argument, a runtime value as inside simulate and fit (module docstring)
-    f = jax.jit(jax.shard_map(acc, mesh=mesh, in_specs=(split, split, PartitionSpec()), out_specs=split,
-                              check_vma=False))
-    return lambda q, v: f(q, v, 0.0)
+    return jax.jit(jax.shard_map(lambda q, v: acc(q, v, 0.0), mesh=mesh, in_specs=(split, split), out_specs=split,
+                                 check_vma=False))
 
 
 def best(f, reps=5):
