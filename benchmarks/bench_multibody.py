@@ -9,9 +9,10 @@
 - ``chain``: serial chains of ``N`` revolute joints (axes alternating y, z; unit links) for ``N`` in 2 … 32, the
   same two routes at batch 1024: the cost against the number of joints.
 
-Why the curve bends: ABA is O(N) per state. The engine forms ``M = ∂²L/∂q̇²`` by ``n`` forward tangents through the
-reverse sweep of ``L`` (an O(N) program, so O(N²) work), then solves ``M q̈ = f`` with a plain-``jnp`` Cholesky
-(O(N³), negligible below N ≈ 30). So the engine's cost per state grows like N² against ABA's N.
+Why the curve bends: ABA is O(N) per state. The engine forms ``M`` column by column with Newton–Euler passes
+(``multibody/_recursive``: column ``k`` costs the subtree of joint ``k`` and its path to the root, O(N²) in all for a
+chain), then solves ``M q̈ = f`` with a plain-``jnp`` Cholesky (O(N³)). So the engine's cost per state grows like N²
+or faster against ABA's N, and its compile time with the size of the unrolled program.
 
 Run: ``python benchmarks/bench_multibody.py [N ...]`` (pin and example-robot-data installed; the machine's load,
 ``os.getloadavg``, is printed beside the figures).

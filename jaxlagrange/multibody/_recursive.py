@@ -124,35 +124,37 @@ _UNIT_COLUMNS_LINKS = 64
 
 @jax.custom_batching.custom_vmap
 def _runtime_true(x):
-    """``True``, computed from the runtime value ``x`` so that XLA cannot fold it; under ``vmap`` one unbatched
-    value for the whole batch (the rule below), so that a conditional on it stays a conditional."""
-    return jnp.all(x == x) | True
+    """``True`` (``x == x`` or ``x != x``, whatever ``x`` holds, NaN included), computed from the runtime value ``x``
+    so that XLA does not fold it; under ``vmap`` one unbatched value for the whole batch (the rule below), so that
+    a conditional on it stays a conditional."""
+    return _true_of(x)
+
+
+def _true_of(x):
+    return jnp.all(x == x) | jnp.any(x != x)
 
 
 @_runtime_true.def_vmap
 def _runtime_true_vmap(axis_size, in_batched, x):
-    return jnp.all(x == x) | True, False
+    return _true_of(x), False
 
 
-def _predicate(q, t):
-    """``(predicate, exact)``: ``t`` finite when ``t`` is traced (a runtime value: the refusal branch gives NaN for a
-    NaN time), else a runtime ``True`` from ``q`` (a constant ``t`` would let XLA fold the conditional away), with
-    ``exact``: both branches then compute the entries."""
-    if isinstance(t, jax.core.Tracer):
-        return jnp.isfinite(t), False
-    return _runtime_true(jax.lax.stop_gradient(q)), True
+def _predicate(q):
+    """A runtime ``True`` made from ``q``: ``t`` will not do, because a constant ``t`` (``accelerations(robot)(q, v,
+    0.0)`` under ``jit``) is traced too and XLA folds a conditional on it away; nor two branches that both compute
+    the entries (XLA merges identical branches)."""
+    return _runtime_true(jax.lax.stop_gradient(q))
 
 
 def _materialized(predicate, fn):
-    """``fn()`` (a tuple of arrays) as the body of a ``lax.cond`` on the runtime ``predicate = (p, exact)``: its
-    outputs are materialized, and the shared values inside it computed once (see ``euler_lagrange_terms``). The
-    other branch is NaN, or ``fn`` again when ``exact``."""
-    p, exact = predicate
+    """``fn()`` (a tuple of arrays) as the body of a ``lax.cond`` on the runtime ``predicate`` (always true; the
+    other branch, NaN, never runs): its outputs are materialized, and the shared values inside it computed once
+    (see ``euler_lagrange_terms``)."""
 
     def refuse():
         return jax.tree_util.tree_map(lambda x: jnp.full(x.shape, jnp.nan, x.dtype), jax.eval_shape(fn))
 
-    return jax.lax.cond(p, fn, fn if exact else refuse)
+    return jax.lax.cond(predicate, fn, refuse)
 
 
 def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
@@ -165,10 +167,8 @@ def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
     stacked, 1 µs returned as separate values). A conditional's outputs are materialized, so each entry is computed
     once (``_motion._staged`` does the same for a whole evaluation of ``q̈``; ``lax.optimization_barrier`` does
     not, XLA:CPU removes it before fusion). The predicate must be a runtime value for XLA to keep the conditional,
-    and one value for a whole batch under ``vmap`` (else the conditional becomes a ``select``): inside ``simulate``
-    and ``fit`` it is ``t``; for a constant ``t`` (``vmap(accelerations(robot))(q, v, 0.0)`` under ``jit``), a
-    runtime ``True`` made from ``q`` with a ``custom_vmap`` rule, both branches computing the entries (compiled
-    twice: that case compiles longer).
+    and one value for a whole batch under ``vmap`` (else the conditional becomes a ``select``): a runtime ``True``
+    made from ``q`` with a ``custom_vmap`` rule (``_predicate``).
     A small tree is one conditional; a large one (``_UNIT_COLUMNS_LINKS``) computes the sines and cosines once,
     then ``f`` and groups of columns of ``M`` in conditionals of their own, so that no compiled unit grows with
     ``N²``.
@@ -178,7 +178,7 @@ def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
     zeros = [0.0] * n
     theta = tuple(jnp.asarray(x, dtype=dtype) for x in theta)
     g = jnp.asarray(gravity, dtype=dtype)
-    runtime = _predicate(q, t)
+    runtime = _predicate(q)
     per_unit = max(1, _UNIT_COLUMNS_LINKS // len(tree.links))
 
     def bias(trig):
