@@ -99,6 +99,7 @@ nav:
       - System identification: notebooks/05_system_identification.ipynb
       - Neural Lagrangians: notebooks/06_neural_lagrangian.ipynb
       - Analysis: notebooks/07_analysis.ipynb
+      - Robots, a UR5 from its URDF: notebooks/08_robots.ipynb
       - Controls, swing-up and LQR: notebooks/09_controls.ipynb
       - Poincaré sections and bifurcations: notebooks/10_poincare_bifurcation.ipynb
   - Performance: performance.md
