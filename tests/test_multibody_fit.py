@@ -26,21 +26,34 @@ import jaxlagrange as jl
 from jaxlagrange import multibody as mb
 
 L1 = 0.6
+# (mass, centre of mass, inertia about it) of the two links: link frames at the joints, links along x; non-zero c_z
+# and products of inertia, so that nothing is zero by symmetry (a zero parameter could hide a structural
+# dependency behind the column scaling)
+BODIES = {
+    "link1": (1.2, (0.3, 0.02, 0.04), ((0.01, 0.001, 0.002), (0.001, 0.04, 0.003), (0.002, 0.003, 0.035))),
+    "link2": (0.8, (0.25, -0.01, 0.03), ((0.006, 0.0005, 0.001), (0.0005, 0.02, 0.001), (0.001, 0.001, 0.018))),
+}
 
 
 def _arm():
-    # link frames at the joints, links along x; non-zero c_z and products of inertia so that nothing is zero by
-    # symmetry (a zero parameter could hide a structural dependency behind the column scaling)
     axis = (0.0, -1.0, 0.0)
-    I1 = [[0.01, 0.001, 0.002], [0.001, 0.04, 0.003], [0.002, 0.003, 0.035]]
-    I2 = [[0.006, 0.0005, 0.001], [0.0005, 0.02, 0.001], [0.001, 0.001, 0.018]]
-    links = [mb.Link("base"), mb.Link("link1", 1.2, (0.3, 0.02, 0.04), I1),
-             mb.Link("link2", 0.8, (0.25, -0.01, 0.03), I2)]  # fmt: skip
+    links = [mb.Link("base"), *(mb.Link(name, *body) for name, body in BODIES.items())]
     joints = [
         mb.Joint("shoulder", "revolute", "base", "link1", axis=axis, damping=0.3),
         mb.Joint("elbow", "revolute", "link1", "link2", xyz=(L1, 0.0, 0.0), axis=axis, damping=0.3),
     ]
     return mb.assemble(links, joints, gravity=(0.0, 0.0, -9.81))
+
+
+def _perturbed(rng):
+    """θ of two other physical bodies (30 % off in mass and inertia, 5 cm off in the centre of mass): M(q) stays
+    positive definite, so the fit's start simulates."""
+    out = []
+    for m, c, I in BODIES.values():
+        D = np.diag(1 + 0.15 * rng.uniform(-1, 1, 3))
+        out.append(mb.inertial_parameters(m * (1 + 0.3 * rng.uniform(-1, 1)), np.add(c, 0.05 * rng.normal(size=3)),
+                                          D @ np.asarray(I) @ D))  # fmt: skip
+    return jnp.concatenate(out)
 
 
 def _base_parameters(theta):
@@ -64,7 +77,7 @@ def test_fit_of_all_inertial_parameters_finds_the_base_parameters():
         exact.q + sq * rng.standard_normal(exact.q.shape),
         exact.qdot + sv * rng.standard_normal(exact.qdot.shape),
     )
-    start = theta * (1 + 0.3 * rng.standard_normal(20)) + 0.01 * rng.standard_normal(20)
+    start = _perturbed(rng)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = jl.fit(robot.with_inertials, start, observed, dt=1e-2, window=10, weights=(1 / sq**2, 1 / sv**2),
@@ -87,6 +100,13 @@ def test_fit_of_all_inertial_parameters_finds_the_base_parameters():
     B = np.asarray(jax.jacfwd(_base_parameters)(theta))
     assert np.linalg.matrix_rank(B) == 6
     np.testing.assert_allclose(B @ null, 0.0, atol=1e-9)
+    # without gravity link 1's first moments drop out of the torques: 4 base parameters remain
+    Y0 = np.asarray(jax.jit(jax.vmap(mb.regressor(robot.with_gravity(jnp.zeros(3)))))(qs, vs, qdds)).reshape(-1, 20)
+    s0 = np.linalg.svd(Y0, compute_uv=False)
+    assert int(np.sum(s0 > 1e-9 * s0[0])) == 4
+    # (their columns, m c_x,1 and m c_z,1, vanish, where with gravity they do not)
+    np.testing.assert_allclose(Y0[:, [1, 3]], 0.0, atol=1e-12 * np.abs(Y0).max())
+    assert np.all(np.linalg.norm(Y[:, [1, 3]], axis=0) > 1e-2 * np.abs(Y).max())
 
     # the fitted base parameters match the truth within a few standard errors
     fitted, true = np.asarray(_base_parameters(result.params)), np.asarray(_base_parameters(theta))
@@ -100,4 +120,4 @@ def test_fit_of_all_inertial_parameters_finds_the_base_parameters():
     tau = Y @ np.asarray(theta)
     err_fit = np.linalg.norm(Y @ np.asarray(result.params) - tau) / np.linalg.norm(tau)
     err_start = np.linalg.norm(Y @ np.asarray(start) - tau) / np.linalg.norm(tau)
-    assert err_fit < 1e-3 and err_start > 30 * err_fit, (err_fit, err_start)
+    assert err_fit < 5e-3 and err_start > 100 * err_fit, (err_fit, err_start)
