@@ -432,12 +432,14 @@ def _random_tree(rng):
     return mb.assemble(links, joints, gravity=(0.3, -1.0, -9.81))
 
 
+@pytest.mark.slow
 def test_newton_euler_terms_equal_autodiff_of_the_lagrangian(robots):
     # The engine evaluates a tree's M q̈ = f by Newton–Euler (multibody/_recursive); L = T − V stays the definition:
-    # M = ∂²L/∂q̇², f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ by plain autodiff of Tree.lagrangian, to rounding, on the UR5 and a
-    # random tree with every non-free joint kind.
+    # M = ∂²L/∂q̇², f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ by plain autodiff of Tree.lagrangian, to rounding, on the double
+    # pendulum and a random tree with every non-free joint kind. (The UR5's Newton–Euler terms are checked against
+    # Pinocchio's CRBA and ABA above.)
     rng = np.random.default_rng(5)
-    for robot in (robots["ur5"], _random_tree(rng)):
+    for robot in (robots["double_pendulum"], _random_tree(rng)):
         tree, model = robot.tree, robot.model
         theta = tuple(model.inertials[tree.links[i]] for i in tree.bodies)
 
