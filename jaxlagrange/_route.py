@@ -34,10 +34,16 @@ choice                            rule (and why)
                                   ``(B,)`` array per coordinate and each evaluation of ``q̈`` is its own compiled unit
                                   (``_motion._staged``); they pay only with the polynomials (see ``_simulate``).
 ``checkpoint`` (``None``)         reverse mode recomputes each step next to its transpose (``jax.checkpoint`` on the
-                                  step) and, while the carried states of the whole run fit in ``_FLAT_BYTES``, keeps
-                                  one state per step in one flat scan; beyond, and for a run with holonomic
-                                  constraints under reverse mode, segments of ``√steps`` steps (nested,
-                                  checkpointed scans) bound the memory by ``O(√steps)`` states. Measured on the
+                                  step) in segments of ``√steps`` steps (nested, checkpointed scans), which bound
+                                  the memory by ``O(√steps)`` states; when the carried states of the whole run fit
+                                  in ``_FLAT_BYTES``, ``L`` or the forces look up an array by a traced index or the
+                                  batch has ``_FAST_MIN_BATCH`` trajectories or more (and no holonomic constraints),
+                                  one state per step in one flat scan (64 trajectories, 1000 steps: 42.7 against
+                                  64.8 ms; forward runs: flat while the states fit). Measured at
+                                  load 1.5, one trajectory of the double pendulum under ``grad``, 1000 steps: √
+                                  segments 2.2 against 3.3 ms flat (``q0``), 2.7 against 6.5-7.2 ms (a parameter of
+                                  ``L``); 300 and 500 steps: 0.53-0.64 against 0.75-0.78 and 1.1-1.4 against
+                                  1.3-1.6 ms; the chain of 8, 1000 steps: 103 against 140 ms. Measured on the
                                   swing-up gradient (one trajectory, 300 steps): per-step recompute 2.6 ms, √
                                   segments 3.5 ms, storing every step's intermediates (``checkpoint=False``) 3.2 ms
                                   (compile 4.4, 5.2 and 4.5 CPU-s); one trajectory of the double pendulum, 1000
@@ -143,7 +149,8 @@ def _checkpoint_plan(w: Workload, checkpoint) -> tuple[int | None, int | None, b
                                and checkpoint == 0):
         return None, None, False
     if checkpoint is None:
-        if w.steps * w.batch * w.state_bytes <= _FLAT_BYTES and not (w.constrained and w.reverse):
+        fits = w.steps * w.batch * w.state_bytes <= _FLAT_BYTES
+        if fits and (not w.reverse or ((w.lookup or w.batch >= _FAST_MIN_BATCH) and not w.constrained)):
             return None, None, True
         checkpoint = True
     if checkpoint is True:

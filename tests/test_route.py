@@ -34,8 +34,8 @@ def test_no_polynomials_without_trig_or_under_vmap():
 
 
 def test_one_trajectory_under_grad_recomputes_each_step_in_one_flat_scan_on_arrays_for_a_lookup():
-    r = decide(Workload(batch=1, steps=300, save_every=1, reverse=True, **DP))
-    assert (r.route, r.fast_math, r.block, r.chunk, r.remat) == ("entries", False, None, None, True)
+    r = decide(Workload(batch=1, steps=300, save_every=1, reverse=True, **DP))  # no lookup: √ segments
+    assert (r.route, r.fast_math, r.remat) == ("entries", False, True) and r.block is not None
     r = decide(Workload(batch=1, steps=300, save_every=1, reverse=True, lookup=True, **DP))
     assert (r.route, r.fast_math, r.block, r.chunk, r.remat) == ("arrays", False, None, None, True)
     # a large batch keeps the entry route and the polynomials under grad (4× faster than arrays at 4096)
