@@ -429,16 +429,17 @@ def simulate(
       solver: how ``M q̈ = f`` is solved: ``"cholesky"`` (default; symmetric positive definite ``M``), ``"lu"``
         (any invertible ``M``), ``"pinv"`` (least squares).
       checkpoint: reverse-mode (``jax.grad``, ``jax.vjp``) memory against time. ``None`` (default): each step is
-        recomputed next to its transpose instead of storing its intermediates, and while the carried states of the
-        whole run fit in 4 MB (one double pendulum: 1.3·10⁵ steps) one state per step is kept; beyond, and for a
-        run with holonomic ``constraints``, the run is cut into segments of ``√steps`` steps and one state per
-        segment is kept, recomputing one segment at a time (peak memory ``∝ √steps`` beyond the saved outputs, for
-        one extra forward pass). ``True``: those segments always; an int ``c``: segments of ``c`` steps.
-        ``False``: store every step's intermediates (memory ``∝ steps``). Measured (``benchmarks/workloads.py``):
-        the default is the fastest or within noise of it on every gradient row; ``False`` is 1.0–1.2× slower on
-        the swing-up and the chain of 8 and 3–8× on the others (XLA:CPU stores a step's many small intermediates
-        more slowly than it recomputes them); ``True`` is within 10 % of the flat scan for one double pendulum
-        and 1.4× faster for the projecting pendulum (hence the default there).
+        recomputed next to its transpose instead of storing its intermediates, and the run is cut into segments of
+        ``√steps`` steps, one state per segment kept, recomputing one segment at a time (peak memory ``∝ √steps``
+        beyond the saved outputs, for one extra forward pass); while the carried states of the whole run fit in
+        4 MB (one double pendulum: 1.3·10⁵ steps), a batch of 16 or more trajectories, or a run whose ``L`` or
+        forces look up a table by a traced index, keeps one state per step in one flat scan instead (not with
+        holonomic ``constraints``). ``True``: the segments always; an int ``c``: segments of ``c`` steps.
+        ``False``: store every step's intermediates (memory ``∝ steps``). Measured (``benchmarks/workloads.py``,
+        near idle): the default is the fastest or within noise of it on every gradient row; the segments run one
+        double pendulum 1.5–2.6× faster than the flat scan at 1000 steps, the flat scan the swing-up (a table
+        looked up by ``t``) 1.4× faster; ``False`` is 1.1–8× slower (XLA:CPU stores a step's many small
+        intermediates more slowly than it recomputes them).
       check: validate concrete inputs (shapes, finiteness, mass matrix, constraints) before running. Values that
         are traced (under ``jit``/``grad``/``vmap``, or closed over by ``L``) are skipped, never an error.
       progress: ``None``/``False`` (default), ``True`` for a tqdm bar, or a meter (``jl.TqdmProgressMeter(...)``):
