@@ -73,6 +73,7 @@ def test_cartesian_twin_reproduces_generalized_coordinates(runs, key):
     np.testing.assert_allclose(vel_c, vel_g, rtol=0, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_sliding_support_horizontal_momentum(runs):
     # No horizontal external force on the Cartesian sliding support: m₁ ẋ₁ + m₂ ẋ₂ is conserved (and equals the
     # twin's (m₁ + m₂) ẋ + m₂ l φ̇ cos φ).

@@ -79,6 +79,7 @@ def test_rheonomic_bead_on_rotating_rod(method):
     np.testing.assert_allclose(np.linalg.norm(np.asarray(F), axis=-1), 2 * w * rdot, rtol=1e-4, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_constrained_batch_equals_loop():
     # a vmapped constrained batch equals one-by-one runs
     states = [_on_circle(th, om) for th, om in [(0.3, 1.0), (2.0, -0.5), (-1.0, 0.0)]]

@@ -80,6 +80,7 @@ def _loss(U, steps=60):
     return jnp.sum(tr.q[-1] ** 2) + 0.1 * jnp.sum(tr.qdot[:, 1] ** 2) / steps
 
 
+@pytest.mark.slow
 def test_gradient_and_jvp_in_the_controls_match_central_differences():
     U = jnp.asarray(U50[:10])
     g = jax.jit(jax.grad(_loss))(U)

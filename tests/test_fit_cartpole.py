@@ -79,6 +79,7 @@ def test_student_t_quantile_matches_scipy():
             np.testing.assert_allclose(student_t_quantile(p, dof), scipy.stats.t.ppf(p, dof), rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_chirp_driven_cart_pole_default_fit():
     # with the known chirp force every parameter is determined; Levenberg–Marquardt (the default, whatever the
     # number of window states: 30 windows × 4 + 4 numbers here) converges to the truth within 3σ and 5 %
@@ -135,6 +136,7 @@ def test_still_data_determine_nothing_with_any_optimizer(optimizer):
         assert any("did not converge" in str(w.message) for w in rec)
 
 
+@pytest.mark.slow
 def test_released_pole_ratios_are_determined():
     # released from 0.5 rad with no force: scaling M, m and b together leaves the motion unchanged, so they are
     # undetermined alone, but M/m and b/m (and l) are determined; stderr_of gives them finite standard errors

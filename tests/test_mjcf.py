@@ -112,6 +112,7 @@ TREE = """
 """
 
 
+@pytest.mark.slow
 def test_general_tree_matches_mujoco():
     """A tree with what MuJoCo's kinematics can do and the Robot must carry over: a static body, hinges about axes
     through offset points with ``ref``, two joints in one body (hinge then slide, and two offset hinges), tilted

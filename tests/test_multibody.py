@@ -79,6 +79,7 @@ def test_floating_base_matches_pinocchio_free_flyer(robots):
                                    atol=1e-10 * np.abs(ref).max())  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["ur5", "double_pendulum"])
 def test_regressor_gives_rnea_and_pinocchios_base_parameter_count(robots, key):
     # τ = Y(q, q̇, q̈) θ equals RNEA (rigid-body torques, no damping); rank of Y stacked over random states equals
@@ -290,6 +291,7 @@ def closed_form_lagrangian(s, sdot, t):
     return T - 9.81 * jnp.sum(m * P[:, 1])
 
 
+@pytest.mark.slow
 def test_four_bar_linkage_matches_its_closed_form():
     # Loop closure by multipliers: at states on the loop, the constrained accelerations of the 3-joint tree give the
     # 1-DOF closed-form EOM's θ̈₂, and the coupler's and rocker's θ̈ = θ''(θ₂) θ̇₂² + θ'(θ₂) θ̈₂ of the closed form.

@@ -21,6 +21,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxlagrange as jl
 from jaxlagrange import multibody as mb
@@ -62,6 +63,7 @@ def _base_parameters(theta):
     return jnp.stack([t1[6] + t2[0] * L1**2, t1[1] + t2[0] * L1, t1[3], t2[6], t2[1], t2[3]])
 
 
+@pytest.mark.slow
 def test_fit_of_all_inertial_parameters_finds_the_base_parameters():
     robot = _arm()
     theta = mb.inertial_vector(robot)

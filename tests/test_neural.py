@@ -27,6 +27,7 @@ def random_states(key, batch, n, dtype):
     return jax.random.uniform(kq, (batch, n), dtype, -np.pi, np.pi), jax.random.normal(kv, (batch, n), dtype)
 
 
+@pytest.mark.slow
 def test_parameter_shapes_and_scalar_lagrangians():
     p = jl.neural.init_mlp_lagrangian(jax.random.key(0), 3, hidden=(16, 8), dtype=jnp.float32)
     assert [layer["W"].shape for layer in p] == [(16, 6), (8, 16), (1, 8)]
@@ -42,6 +43,7 @@ def test_parameter_shapes_and_scalar_lagrangians():
     np.testing.assert_array_equal(C, jnp.tril(C))
 
 
+@pytest.mark.slow
 def test_structured_mass_matrix_is_spd_and_is_the_hessian_of_L():
     # M = CCᵀ + εI has eigenvalues ≥ ε at every state, and equals ∂²L/∂q̇² taken by autodiff of the scalar L
     n, eps = 3, 1e-3

@@ -88,6 +88,7 @@ def test_accelerations_multipliers_constraint_forces_closure():
     np.testing.assert_allclose(lam(1.1), -(v @ v - G * q[1]) / (2 * 1.1**2), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_project_closure():
     def f(R):
         L, C = rod(R)
