@@ -85,6 +85,7 @@ def test_sliding_support_horizontal_momentum(runs):
     np.testing.assert_allclose(P, P_gen, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_driven_support_follows_the_drive(runs):
     # The driven support sits on x₁ = A cos ωt, y₁ = 0 at every saved time, as the seed's x = A cos ωt.
     cart, _, tc, _ = runs["driven"]

@@ -118,6 +118,7 @@ def test_truncated_fit_is_not_converged_and_warns():
     "optimizer",
     [None] + [pytest.param(o, marks=pytest.mark.slow) for o in ("lbfgs", "gauss_newton", "adam")],
 )
+@pytest.mark.slow
 def test_still_data_determine_nothing_with_any_optimizer(optimizer):
     # no force and the pole hanging still: the positions are pure noise, which no parameter moves by more than a
     # noise standard deviation. Whatever the optimizer, no parameter is reported as determined, and a fit that
