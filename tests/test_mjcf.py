@@ -53,6 +53,14 @@ def _relative(a, b) -> float:
     return float(np.abs(np.asarray(a) - b).max() / max(np.abs(b).max(), 1e-300))
 
 
+def _assert_matches_mujoco(robot, m, qpos, qvel):
+    """The Robot's mass matrix and accelerations equal MuJoCo's ``mj_fullM`` and ``qacc_smooth``, to 1e-10."""
+    M_ref, acc_ref = _mujoco_reference(m, qpos, qvel)
+    M, acc = _engine(robot, qpos, qvel)
+    assert _relative(M, M_ref) < 1e-10
+    assert _relative(acc, acc_ref) < 1e-10
+
+
 def _random_states(m, rng, count):
     qpos = m.qpos0 + rng.uniform(-1.0, 1.0, (count, m.nq))
     qvel = rng.uniform(-2.0, 2.0, (count, m.nv))
@@ -74,10 +82,7 @@ def test_gymnasium_assets_match_mujoco(asset):
     assert robot.coords == tuple(_joint_names(m))
     np.testing.assert_allclose(robot.q0, m.qpos0, rtol=0, atol=0)
     qpos, qvel = _random_states(m, np.random.default_rng(21), 6)
-    M_ref, acc_ref = _mujoco_reference(m, qpos, qvel)
-    M, acc = _engine(robot, qpos, qvel)
-    assert _relative(M, M_ref) < 1e-10
-    assert _relative(acc, acc_ref) < 1e-10
+    _assert_matches_mujoco(robot, m, qpos, qvel)
 
 
 TREE = """
@@ -133,10 +138,7 @@ def test_general_tree_matches_mujoco():
             R, p = frames[robot.tree.links.index(m.body(b).name)]
             np.testing.assert_allclose(p, d.xpos[b], rtol=0, atol=1e-13)
             np.testing.assert_allclose(R, d.xmat[b].reshape(3, 3), rtol=0, atol=1e-13)
-    M_ref, acc_ref = _mujoco_reference(m, qpos, qvel)
-    M, acc = _engine(robot, qpos, qvel)
-    assert _relative(M, M_ref) < 1e-10
-    assert _relative(acc, acc_ref) < 1e-10
+    _assert_matches_mujoco(robot, m, qpos, qvel)
 
 
 FLOATING = """

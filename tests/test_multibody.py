@@ -462,3 +462,17 @@ def test_newton_euler_terms_equal_autodiff_of_the_lagrangian(robots):
             a = jl.accelerations(robot)(q, v, 0.0)
             np.testing.assert_allclose(M2 @ a, f2 - robot.damping * v, rtol=0, atol=1e-9 * np.abs(f2).max())
     assert robots["double_pendulum_floating"].model.euler_lagrange_terms is None  # free joints: autodiff
+
+
+@pytest.mark.slow
+def test_newton_euler_terms_split_into_units_equal_one_unit(monkeypatch):
+    # A large tree's terms come from several compiled units (sines and cosines, f, groups of columns of M): the same
+    # M and f as one unit, to rounding (here forced on the random tree: one column per unit).
+    robot = _random_tree(np.random.default_rng(6))
+    rng = np.random.default_rng(7)
+    q, v = jnp.asarray(rng.normal(size=robot.n)), jnp.asarray(rng.normal(size=robot.n))
+    M1, f1 = jax.jit(robot.model.euler_lagrange_terms)(q, v, 0.0)
+    monkeypatch.setattr(mb._recursive, "_UNIT_COLUMNS_LINKS", 1)
+    M2, f2 = jax.jit(robot.model.euler_lagrange_terms)(q, v, 0.0)
+    np.testing.assert_allclose(M2, M1, rtol=0, atol=1e-13 * np.abs(M1).max())
+    np.testing.assert_allclose(f2, f1, rtol=0, atol=1e-13 * np.abs(f1).max())

@@ -321,7 +321,7 @@ class Model:
 
     def _recursive_terms(self, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
-        M, f = _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot, t)
+        M, f = _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot)  # L has no t
         if self.extra is None:
             return M, f
         # the extra term is small (rotor inertias, springs): its terms by autodiff, added (EL is linear in L)

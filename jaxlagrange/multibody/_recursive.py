@@ -46,10 +46,14 @@ def supported(tree) -> bool:
     return all(kind in ("root", "revolute", "continuous", "prismatic", "fixed") for kind in tree.kinds)
 
 
+def _turning(tree) -> list:
+    """The coordinates of the joints that turn (revolute, continuous), in coordinate order."""
+    return [tree.starts[i] for i in range(1, len(tree.links)) if tree.kinds[i] in ("revolute", "continuous")]
+
+
 def _trig(tree, q) -> dict:
     """``{k: (cos q_k, sin q_k)}`` for the coordinates of the joints that turn."""
-    return {tree.starts[i]: (jnp.cos(q[tree.starts[i]]), jnp.sin(q[tree.starts[i]]))
-            for i in range(1, len(tree.links)) if tree.kinds[i] in ("revolute", "continuous")}  # fmt: skip
+    return {k: (jnp.cos(q[k]), jnp.sin(q[k])) for k in _turning(tree)}
 
 
 def _geometry(tree, trig):
@@ -157,7 +161,7 @@ def _materialized(predicate, fn):
     return jax.lax.cond(predicate, fn, refuse)
 
 
-def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
+def euler_lagrange_terms(tree, theta, gravity, q, qdot):
     """``(M, f)`` with ``M q̈ = f`` the tree's Euler–Lagrange equations without forces, as arrays (module
     docstring); ``theta`` the moving links' standard parameters in ``tree.bodies`` order.
 
@@ -205,8 +209,8 @@ def euler_lagrange_terms(tree, theta, gravity, q, qdot, t):
         out = _materialized(runtime, one)
         f, upper = out[:n], out[n:]
     else:
-        keys = sorted(_trig(tree, q))
-        cs = _materialized(runtime, lambda: scalars(x for k, v in _trig(tree, q).items() for x in v))
+        keys = _turning(tree)
+        cs = _materialized(runtime, lambda: scalars(x for k in keys for x in (jnp.cos(q[k]), jnp.sin(q[k]))))
         trig = {k: (cs[2 * j], cs[2 * j + 1]) for j, k in enumerate(keys)}
         f = _materialized(runtime, lambda: scalars(bias(trig)))
         upper = []
