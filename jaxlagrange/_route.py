@@ -64,13 +64,16 @@ import math
 
 import numpy as np
 
-__all__ = ["Route", "Workload", "decide", "entries_fit", "fits_entries_size", "segments"]
+__all__ = ["Route", "Workload", "decide", "entries_fit", "fits_entries_size", "segments", "tree_backend"]
 
 # The scalar-entry route is used when ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is
 # about ``K n (n + 3) / 2`` scalar operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time
 # grows faster than linearly in it. Beyond, the array route, whose trace and compile time grow slowly with ``n``.
 _ENTRIES_MAX = 6
 _ENTRIES_BUDGET = 400
+# A kinematic tree's Newton–Euler terms are unrolled on scalar entries (``multibody/_recursive``) while
+# coordinates × links stays within this budget, and evaluated by loops over the links (``multibody/_tree``) beyond.
+_UNROLLED_BUDGET = 72
 # Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.
 _FAST_MIN_BATCH = 16
 # Reverse mode keeps one carried state per step (a flat scan of checkpointed steps) while they fit in this many
@@ -182,3 +185,12 @@ def near_divisor(n: int, target: int) -> int:
     if not divisors:
         return target
     return min(divisors, key=lambda d: abs(math.log(d / target)))
+
+
+def tree_backend(tree, *, unrolled: bool, loops: bool) -> str | None:
+    """How a kinematic tree's ``M q̈ = f`` is evaluated (module table): ``"unrolled"`` (Newton–Euler on scalar
+    entries, folded at trace time), ``"loops"`` (scans over array data: the program does not grow with the tree)
+    or ``None`` (neither covers the tree: autodiff of ``L``). ``unrolled``/``loops``: whether each covers it."""
+    if unrolled and tree.n * len(tree.links) <= _UNROLLED_BUDGET:
+        return "unrolled"
+    return "loops" if loops else None

@@ -43,7 +43,8 @@ import numpy as np
 from .._dynamics import el_terms
 from .._problem import make_problem
 from .._system import System
-from . import _recursive
+from .. import _route
+from . import _recursive, _tree
 from ._spatial import (
     axis_rotation,
     axis_rotation_entries,
@@ -312,16 +313,18 @@ class Model:
 
     @property
     def euler_lagrange_terms(self) -> Callable | None:
-        """``(q, q̇, t) -> (M, f)`` of ``M q̈ = f`` (no forces) by Newton–Euler on the tree (``_recursive``), which
-        the engine uses in place of autodiff of ``L`` (the same terms, from one pass out and back per column);
-        ``None`` for a tree with a free joint, which autodiff handles. An ``extra`` term's share is added by autodiff."""
-        if not _recursive.supported(self.tree):
-            return None
-        return self._recursive_terms
+        """``(q, q̇, t) -> (M, f)`` of ``M q̈ = f`` (no forces), which the engine uses in place of autodiff of ``L``
+        (the same terms): Newton–Euler unrolled on scalar entries (``_recursive``) for a small tree, the loops over
+        the links (``_tree``) beyond, as ``_route.tree_backend`` decides; ``None`` for a tree neither covers,
+        which autodiff handles. An ``extra`` term's share is added by autodiff."""
+        backend = _route.tree_backend(self.tree, unrolled=_recursive.supported(self.tree),
+                                      loops=_tree.supported(self.tree))  # fmt: skip
+        return None if backend is None else functools.partial(self._terms, backend)
 
-    def _recursive_terms(self, q, qdot, t):
+    def _terms(self, backend, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
-        M, f = _recursive.euler_lagrange_terms(self.tree, theta, self.gravity, q, qdot)  # L has no t
+        evaluate = _recursive.euler_lagrange_terms if backend == "unrolled" else _tree.euler_lagrange_terms
+        M, f = evaluate(self.tree, theta, self.gravity, q, qdot)  # L has no t
         if self.extra is None:
             return M, f
         # the extra term is small (rotor inertias, springs): its terms by autodiff, added (EL is linear in L)

@@ -1,0 +1,378 @@
+"""The Euler–Lagrange terms of a kinematic tree as loops over array data, so the compiled program does not grow with
+the number of links.
+
+``Tree.lagrangian`` (``_model``) stays the definition of ``L = T − V``; this module evaluates ``M q̈ = f`` of it,
+``M = ∂²L/∂q̇²`` and ``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇``, by the composite-rigid-body and recursive Newton–Euler
+algorithms written over arrays stacked along a link axis (Featherstone's, with every spatial quantity in world
+axes about the world origin, as MJX does):
+
+- forward kinematics is one ``lax.scan`` over the links in depth-first order (a parent comes before its child):
+  ``R_i = R_p R_o Rot(a, q_k)``, ``p_i = p_p + R_p p_o (+ R_p R_o a q_k`` for a length``)``;
+- each coordinate ``c`` of joint ``ℓ(c)`` has a motion subspace ``S_c`` (linear; angular), so the link velocities
+  are ``V_i = Σ_{ℓ(c) ⪯ i} S_c q̇_c`` (``⪯``: ancestor or self), a product with the static ancestry mask ``A``
+  (``A[i, c] = 1`` when ``ℓ(c) ⪯ i``);
+- with ``q̈ = 0`` and gravity as the root's acceleration ``−g``, ``A_i = −g + Σ_{ℓ(c) ⪯ i} V_{ℓ(c)} × S_c q̇_c``
+  (a body-fixed axis turns with its body: ``Ṡ_c = V × S_c``), the link forces ``F_i = I_i A_i + V_i ×* I_i V_i``,
+  and ``f_c = −S_c · Σ_{i ⪰ ℓ(c)} F_i`` (the joint's share of its subtree's forces);
+- ``M[c, d] = S_c · I^C_d S_d`` for ``ℓ(c) ⪯ ℓ(d)``, with ``I^C_d = Σ_{i ⪰ ℓ(d)} I_i`` the composite inertia of
+  ``d``'s subtree (CRBA; world-axis inertias add without transforms).
+
+``I_i`` is link ``i``'s 6×6 spatial inertia about the world origin, from its standard parameters
+``θ = [m, m c, I]`` (``_model``): ``h = m p_i + R_i (m c)``, ``I_O = R_i I R_iᵀ − m [p_i]×² − [p_i]×[R_i m c]× −
+[R_i m c]×[p_i]×``, ``I_i = [[m 1, −[h]×], [[h]×, I_O]]``.
+
+A free joint (the root's child only: a floating base) is a 7-coordinate joint, ``(x, y, z)`` the base origin in the
+origin frame and the quaternion ``(q_x, q_y, q_z, q_w)``: its seven columns map ``(ṙ, quaṫ)`` to the base's spatial
+velocity, ``ω = R E(quat) quaṫ`` with ``E = (2/|quat|²) [q_w 1 − [v]×, −v]`` and the linear part ``R_o ṙ − ω × p``.
+Its ``Ṡ q̇`` is not ``V × S q̇`` (the columns are not body-fixed), so it is added as its own bias acceleration. The
+regularizing term ``½ k (quat·quaṫ)²`` of ``_model`` adds ``k quat quatᵀ`` to ``M`` and ``−k |quaṫ|² quat`` to ``f``.
+
+Why the generalized forces are ``Sᵀ F``: ``V = S(q) q̇`` holds exactly for these coordinates, so Lagrange's
+``d/dt ∂T/∂q̇ − ∂T/∂q`` equals the virtual power ``Sᵀ d(I V)/dt`` (Jourdain's principle), for any parameterization.
+``tests/test_multibody_tree.py`` checks both terms against autodiff of ``Tree.lagrangian``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["Layout", "layout", "supported", "euler_lagrange_terms", "inverse_dynamics"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Layout:
+    """The static arrays of a tree (NumPy, folded as constants), with its fixed joints merged away: the loops run
+    over the root and the links of moving joints only (``N`` of them, root first, a parent before its child).
+
+    Per link ``i``: the parent, the joint's constant origin ``(Ro, po)`` composed through any fixed joints from the
+    parent, the unit axis, whether it turns or slides and its coordinate. Per coordinate ``c``: the link ``ℓ(c)``
+    whose joint it moves. ``ancestry (N, n)``: ``A[i, c] = 1`` when ``ℓ(c)`` is link ``i`` or an ancestor;
+    ``related (n, n)``: ``ℓ(c) ⪯ ℓ(d)``. Per moving body ``b`` of the tree (``tree.bodies`` order, fixed links
+    included): the link ``i`` it is rigidly attached to and its constant placement ``(Rb, pb)`` in that link's
+    frame; bodies fixed to the root (``link_of_body = -1``) never move and are left out. The free joint's link and
+    first coordinate (``-1`` if none).
+    """
+
+    parents: np.ndarray  # (N,) int, -1 for the root
+    Ro: np.ndarray  # (N, 3, 3)
+    po: np.ndarray  # (N, 3)
+    axis: np.ndarray  # (N, 3)
+    turns: np.ndarray  # (N,) 1.0 for revolute/continuous
+    slides: np.ndarray  # (N,) 1.0 for prismatic
+    coord: np.ndarray  # (N,) the joint's coordinate (0 where it has none: masked by turns/slides)
+    link_of: np.ndarray  # (n,) ℓ(c)
+    one_dof: np.ndarray  # (n,) 1.0 for the coordinate of a revolute/continuous/prismatic joint
+    prismatic: np.ndarray  # (n,) 1.0 for a length
+    ancestry: np.ndarray  # (N, n)
+    related: np.ndarray  # (n, n)
+    link_of_body: np.ndarray  # (bodies,)
+    Rb: np.ndarray  # (bodies, 3, 3)
+    pb: np.ndarray  # (bodies, 3)
+    free_link: int
+    free_start: int
+    n: int
+
+
+def supported(tree) -> bool:
+    """Whether the loops cover the tree: every joint revolute, continuous, prismatic or fixed, and at most one free
+    joint, between the root and its child (a floating base)."""
+    for i, kind in enumerate(tree.kinds):
+        if kind == "free" and tree.parents[i] != 0:
+            return False
+        if kind not in ("root", "revolute", "continuous", "prismatic", "fixed", "free"):
+            return False
+    return sum(kind == "free" for kind in tree.kinds) <= 1
+
+
+@functools.lru_cache(maxsize=64)
+def layout(tree) -> Layout:
+    """The ``Layout`` of a ``Tree`` (cached: the tree is hashable and static). One pass in depth-first order: each
+    tree link is attached to a loop link (itself if its joint moves, else its parent's) at a constant placement."""
+    n = tree.n
+    kinds = tree.kinds
+    attach = np.zeros(len(tree.links), dtype=np.int32)  # the loop link each tree link is rigidly attached to
+    place_R = [np.eye(3)] * len(tree.links)  # its placement in that loop link's frame
+    place_p = [np.zeros(3)] * len(tree.links)
+    loop = [0]  # tree index of each loop link
+    parents, Ro, po, axis, turns, slides, coord = [-1], [np.eye(3)], [np.zeros(3)], [np.zeros(3)], [0.0], [0.0], [0]
+    link_of = np.zeros(n, dtype=np.int32)
+    one_dof, prismatic = np.zeros(n), np.zeros(n)
+    free_link, free_start = -1, -1
+    for i in range(1, len(tree.links)):
+        par = tree.parents[i]
+        R_o, p_o = (np.asarray(a, dtype=float) for a in tree.origins[i])
+        # the joint's origin in the frame of the loop link its parent is attached to
+        R_o, p_o = place_R[par] @ R_o, place_p[par] + place_R[par] @ p_o
+        if kinds[i] == "fixed":
+            attach[i], place_R[i], place_p[i] = attach[par], R_o, p_o
+            continue
+        j = len(loop)
+        loop.append(i)
+        attach[i], place_R[i], place_p[i] = j, np.eye(3), np.zeros(3)
+        parents.append(attach[par])
+        Ro.append(R_o), po.append(p_o), axis.append(np.asarray(tree.axes[i], dtype=float))
+        turns.append(float(kinds[i] in ("revolute", "continuous"))), slides.append(float(kinds[i] == "prismatic"))
+        coord.append(tree.starts[i] if kinds[i] != "free" else 0)
+        if kinds[i] == "free":
+            free_link, free_start = j, tree.starts[i]
+            link_of[free_start : free_start + 7] = j
+        else:
+            link_of[tree.starts[i]] = j
+            one_dof[tree.starts[i]] = 1.0
+            prismatic[tree.starts[i]] = float(kinds[i] == "prismatic")
+    N = len(loop)
+    parents = np.asarray(parents, dtype=np.int32)
+    anc_links = np.zeros((N, N), dtype=bool)  # anc_links[i, j]: j ⪯ i
+    for i in range(N):
+        if parents[i] >= 0:
+            anc_links[i] = anc_links[parents[i]]
+        anc_links[i, i] = True
+    bodies = list(tree.bodies)
+    link_of_body = np.asarray([attach[b] if attach[b] > 0 else -1 for b in bodies], dtype=np.int32)
+    return Layout(
+        parents=parents, Ro=np.stack(Ro), po=np.stack(po), axis=np.stack(axis), turns=np.asarray(turns),
+        slides=np.asarray(slides), coord=np.asarray(coord, dtype=np.int32), link_of=link_of, one_dof=one_dof,
+        prismatic=prismatic, ancestry=anc_links[:, link_of].astype(float),
+        related=anc_links[link_of][:, link_of].T.astype(float), link_of_body=link_of_body,
+        Rb=np.stack([place_R[b] for b in bodies]).reshape(-1, 3, 3), pb=np.stack([place_p[b] for b in bodies]).reshape(-1, 3),
+        free_link=free_link, free_start=free_start, n=n,
+    )  # fmt: skip
+
+
+# Small matrix products written as broadcasts and sums: XLA:CPU fuses them into the surrounding elementwise loop,
+# where a batched dot of 3×3 blocks runs as many tiny library calls.
+def _mv(A, x):
+    """``A x`` over leading axes, ``(..., i, j) × (..., j)``."""
+    if MODE == "sum":
+        return jnp.sum(A * x[..., None, :], axis=-1)
+    if MODE == "dot":
+        return jnp.matmul(A, x[..., None])[..., 0]
+    return jnp.stack([sum(A[..., i, k] * x[..., k] for k in range(3)) for i in range(3)], -1)
+
+
+def _mm(A, B):
+    """``A B`` over leading axes, ``(..., i, k) × (..., k, j)``."""
+    if MODE == "sum":
+        return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
+    if MODE == "dot":
+        return jnp.matmul(A, B)
+    return jnp.stack([jnp.stack([sum(A[..., i, k] * B[..., k, j] for k in range(3)) for j in range(3)], -1)
+                      for i in range(3)], -2)
+MODE = "comp"
+
+
+def _cross(a, b):
+    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)  # fmt: skip
+
+
+def _skew(v):
+    """``[v]×`` of ``(..., 3)``, ``(..., 3, 3)``."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = jnp.zeros_like(x)
+    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
+
+
+def _rodrigues(axis, c, s):
+    """``Rot(a, θ) = c 1 + s [a]× + (1 − c) a aᵀ`` per link, from ``c = cos θ``, ``s = sin θ``: ``(N, 3, 3)``."""
+    eye = jnp.eye(3, dtype=c.dtype)
+    return (c[:, None, None] * eye + s[:, None, None] * _skew(axis)
+            + (1.0 - c)[:, None, None] * axis[:, :, None] * axis[:, None, :])  # fmt: skip
+
+
+def _quaternion(quat):
+    """``R(quat/|quat|)`` and ``E`` with ``ω_body = E quaṫ`` (module docstring), quat stored ``(x, y, z, w)``."""
+    v, w = quat[:3], quat[3]
+    inv = 1.0 / jnp.dot(quat, quat)
+    R = inv * ((w * w - v @ v) * jnp.eye(3, dtype=quat.dtype) + 2.0 * jnp.outer(v, v) + 2.0 * w * _skew(v))
+    E = 2.0 * inv * jnp.concatenate([w * jnp.eye(3, dtype=quat.dtype) - _skew(v), -v[:, None]], axis=1)
+    return R, E
+
+
+def _kinematics(lay: Layout, q):
+    """Every loop link's ``(R_i, p_i)`` in the world, ``(N, 3, 3)`` and ``(N, 3)``: one scan over the links."""
+    dtype = q.dtype
+    N = len(lay.parents)
+    axis = jnp.asarray(lay.axis, dtype)
+    angle = jnp.asarray(lay.turns, dtype) * q[lay.coord]
+    # the joint's whole constant-then-moving transform, R_o Rot(a, q) and p_o + R_o a q, before the scan
+    Ro = jnp.asarray(lay.Ro, dtype)
+    Rj = _mm(Ro, _rodrigues(axis, jnp.cos(angle), jnp.sin(angle)))
+    pj = jnp.asarray(lay.po, dtype) + _mv(Ro, (jnp.asarray(lay.slides, dtype) * q[lay.coord])[:, None] * axis)
+    if lay.free_link >= 0:
+        k, b = lay.free_start, lay.free_link
+        Rq, _ = _quaternion(q[k + 3 : k + 7])
+        Rj = Rj.at[b].set(Ro[b] @ Rq)
+        pj = pj.at[b].set(pj[b] + Ro[b] @ q[k : k + 3])  # p_b = p_o + R_o r
+
+    def step(carry, x):
+        R_all, p_all = carry
+        i, parent, Rj_i, pj_i = x
+        Rp, pp = R_all[parent], p_all[parent]
+        return (R_all.at[i].set(_mm(Rp, Rj_i)), p_all.at[i].set(pp + _mv(Rp, pj_i))), None
+
+    R0 = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (N, 3, 3))
+    p0 = jnp.zeros((N, 3), dtype)
+    xs = (np.arange(1, N, dtype=np.int32), lay.parents[1:], Rj[1:], pj[1:])
+    (R, p), _ = jax.lax.scan(step, (R0, p0), xs)
+    return R, p
+
+
+def _subspaces(lay: Layout, R, p, q):
+    """``S (n, 6)``: each coordinate's motion subspace (linear; angular) in world axes about the world origin; and
+    for a free joint its ``E`` (for the bias acceleration)."""
+    dtype = q.dtype
+    link = lay.link_of
+    s = _mv(R[link], jnp.asarray(lay.axis[link], dtype))  # R_ℓ a_ℓ (for a length R_ℓ = R_p R_o: a slides with it)
+    turn = jnp.asarray(lay.one_dof * (1.0 - lay.prismatic), dtype)[:, None]
+    slide = jnp.asarray(lay.prismatic, dtype)[:, None]
+    S = jnp.concatenate([turn * _cross(p[link], s) + slide * s, turn * s], axis=1)
+    E = None
+    if lay.free_link >= 0:
+        b, k = lay.free_link, lay.free_start
+        _, E = _quaternion(q[k + 3 : k + 7])
+        W = R[b] @ E  # (3, 4): ω = W quaṫ
+        lin = jnp.concatenate([jnp.asarray(lay.Ro[b], dtype), _skew(p[b]) @ W], axis=1)  # −ω × p = [p]× ω
+        ang = jnp.concatenate([jnp.zeros((3, 3), dtype), W], axis=1)
+        S = S.at[k : k + 7].set(jnp.concatenate([lin, ang], axis=0).T)
+    return S, E
+
+
+def _shifted(m, h, I, R, p):
+    """A rigid body's ``(m, h', I')`` moved by ``(R, p)``: ``h' = m p + R h`` and ``I' = R I Rᵀ − m [p]×² −
+    [p]×[R h]× − [R h]×[p]×`` (parallel axes), ``I`` about the origin of the frame it is given in."""
+    hR = _mv(R, h)
+    P, H = _skew(p), _skew(hR)
+    I_new = _mm(_mm(R, I), jnp.swapaxes(R, -1, -2)) - m[..., None, None] * _mm(P, P) - _mm(P, H) - _mm(H, P)
+    return m, m[..., None] * p + hR, I_new
+
+
+def _link_parameters(lay: Layout, theta, dtype):
+    """Each loop link's ``(m, h, I)`` in its own frame: the standard parameters of the bodies rigidly attached to
+    it, moved there and added. ``theta`` is not batched over states, so this costs nothing per state."""
+    N = len(lay.parents)
+    th = jnp.stack([jnp.asarray(x, dtype) for x in theta])
+    I = jnp.stack([jnp.stack([th[:, 4], th[:, 5], th[:, 7]], -1), jnp.stack([th[:, 5], th[:, 6], th[:, 8]], -1),
+                   jnp.stack([th[:, 7], th[:, 8], th[:, 9]], -1)], -2)  # fmt: skip
+    m, h, I = _shifted(th[:, 0], th[:, 1:4], I, jnp.asarray(lay.Rb, dtype), jnp.asarray(lay.pb, dtype))
+    onto = np.zeros((N, len(lay.link_of_body)))
+    moving = lay.link_of_body >= 0
+    onto[lay.link_of_body[moving], np.flatnonzero(moving)] = 1.0
+    onto = jnp.asarray(onto, dtype)
+    return onto @ m, onto @ h, jnp.einsum("nb,bij->nij", onto, I)
+
+
+def _world_parameters(lay: Layout, theta, R, p):
+    """Each loop link's ``(m, h, I_O)`` in world axes about the world origin (module docstring)."""
+    m, h, I = _link_parameters(lay, theta, p.dtype)
+    return _shifted(m, h, I, R, p)
+
+
+def _apply_inertia(m, h, I, V):
+    """``I V`` for a spatial inertia ``(m, h, I_O)`` and a motion ``V = (v; ω)``: ``(m v − h × ω, h × v + I_O ω)``."""
+    v, w = V[..., :3], V[..., 3:]
+    return jnp.concatenate([m[..., None] * v - _cross(h, w), _cross(h, v) + _mv(I, w)], -1)
+
+
+def _cross_motion(V, X):
+    """``V × X`` for motion vectors (linear; angular): ``(ω × x_v + v × x_ω, ω × x_ω)``."""
+    v, w = V[..., :3], V[..., 3:]
+    return jnp.concatenate([_cross(w, X[..., :3]) + _cross(v, X[..., 3:]), _cross(w, X[..., 3:])], -1)
+
+
+def _cross_force(V, F):
+    """``V ×* F`` for a force (linear; moment): ``(ω × f, ω × n + v × f)``."""
+    v, w = V[..., :3], V[..., 3:]
+    return jnp.concatenate([_cross(w, F[..., :3]), _cross(w, F[..., 3:]) + _cross(v, F[..., :3])], -1)
+
+
+def _free_bias(lay: Layout, R, p, E, q, qdot):
+    """The free joint's ``Ṡ q̇`` (its base's spatial acceleration at ``q̈ = 0``): ``ω̇ = −(2/|quat|²)(quat·quaṫ) ω``
+    (the only change of ``E quaṫ`` at fixed rates, by the ``1/|quat|²``), and the linear part
+    ``−ω̇ × p − ω × ṗ`` with ``ṗ = R_o ṙ``."""
+    b, k = lay.free_link, lay.free_start
+    quat, rate = q[k + 3 : k + 7], qdot[k + 3 : k + 7]
+    w = R[b] @ (E @ rate)
+    wdot = -2.0 * jnp.dot(quat, rate) / jnp.dot(quat, quat) * w
+    pdot = jnp.asarray(lay.Ro[b], q.dtype) @ qdot[k : k + 3]
+    return jnp.concatenate([-jnp.cross(wdot, p[b]) - jnp.cross(w, pdot), wdot])
+
+
+def _regularizer(lay: Layout, theta, tree):
+    """``k`` of the free joint's term ``½ k (quat·quaṫ)²``, ``k = (4/3) tr I`` of the free joint's own link
+    (``_model``): the first body in ``tree.bodies`` attached to the free link is that link itself."""
+    th = theta[int(np.flatnonzero(lay.link_of_body == lay.free_link)[0])]
+    return (4.0 / 3.0) * (th[4] + th[6] + th[9])
+
+
+def _forces(lay: Layout, gravity, q, qdot, qddot, R, p, S, E, world):
+    """``τ = S_c · Σ_{i ⪰ ℓ(c)} F_i``: RNEA's joint forces at ``(q, q̇, q̈)`` with gravity (``qddot=None``: zero)."""
+    dtype = q.dtype
+    A = jnp.asarray(lay.ancestry, dtype)
+    U = S * qdot[:, None]  # S_c q̇_c
+    V = A @ U  # (N, 6) link velocities
+    bias = _cross_motion(V[lay.link_of], U) * jnp.asarray(lay.one_dof, dtype)[:, None]
+    if qddot is not None:
+        bias = bias + S * qddot[:, None]
+    acc = A @ bias
+    acc = acc.at[:, :3].add(-jnp.asarray(gravity, dtype))
+    if lay.free_link >= 0:
+        below = jnp.asarray(lay.ancestry[:, lay.free_start], dtype)
+        acc = acc + below[:, None] * _free_bias(lay, R, p, E, q, qdot)
+    m, h, I = world
+    F = _apply_inertia(m, h, I, acc) + _cross_force(V, _apply_inertia(m, h, I, V))
+    return jnp.sum(S * (A.T @ F), axis=1)
+
+
+def _prepare(lay: Layout, theta, q):
+    R, p = _kinematics(lay, q)
+    S, E = _subspaces(lay, R, p, q)
+    return R, p, S, E, _world_parameters(lay, theta, R, p)
+
+
+def _mass(lay: Layout, theta, tree, q, S, world):
+    dtype = q.dtype
+    At = jnp.asarray(lay.ancestry.T, dtype)
+    m, h, I = world
+    # the composite inertia of each coordinate's subtree (world-axis inertias add), applied to its own S
+    Fm = _apply_inertia(At @ m, At @ h, jnp.einsum("cn,nij->cij", At, I), S)
+    G = jnp.sum(S[:, None, :] * Fm[None, :, :], axis=-1)  # G[c, d] = S_c · I^C_d S_d
+    rel = jnp.asarray(lay.related, bool)
+    M = jnp.where(rel, G, jnp.where(rel.T, G.T, 0.0))
+    if lay.free_link >= 0:
+        k = lay.free_start + 3
+        quat = q[k : k + 4]
+        M = M.at[k : k + 4, k : k + 4].add(_regularizer(lay, theta, tree) * jnp.outer(quat, quat))
+    return M
+
+
+def euler_lagrange_terms(tree, theta, gravity, q, qdot):
+    """``(M, f)`` with ``M q̈ = f`` the tree's Euler–Lagrange equations without forces (module docstring);
+    ``theta`` the moving links' standard parameters in ``tree.bodies`` order."""
+    lay = layout(tree)
+    q, qdot = jnp.asarray(q), jnp.asarray(qdot)
+    R, p, S, E, world = _prepare(lay, theta, q)
+    f = -_forces(lay, gravity, q, qdot, None, R, p, S, E, world)
+    if lay.free_link >= 0:
+        k = lay.free_start + 3
+        rate = qdot[k : k + 4]
+        f = f.at[k : k + 4].add(-_regularizer(lay, theta, tree) * jnp.dot(rate, rate) * q[k : k + 4])
+    return _mass(lay, theta, tree, q, S, world), f
+
+
+def inverse_dynamics(tree, theta, gravity, q, qdot, qddot):
+    """``τ = M q̈ − f`` by one Newton–Euler pass (no mass matrix formed), the regularizing term included."""
+    lay = layout(tree)
+    q, qdot, qddot = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(qddot)
+    R, p, S, E, world = _prepare(lay, theta, q)
+    tau = _forces(lay, gravity, q, qdot, qddot, R, p, S, E, world)
+    if lay.free_link >= 0:
+        k = lay.free_start + 3
+        quat, rate, acc = q[k : k + 4], qdot[k : k + 4], qddot[k : k + 4]
+        tau = tau.at[k : k + 4].add(_regularizer(lay, theta, tree) * (jnp.dot(quat, acc) + jnp.dot(rate, rate)) * quat)
+    return tau
