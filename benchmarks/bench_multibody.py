@@ -1,24 +1,27 @@
-"""Robots: batched forward dynamics of jl.multibody's Lagrangian against Pinocchio's ABA, side by side in one process.
+"""Robots at scale: build, compile and run of jl.multibody against Pinocchio, side by side in one process.
 
-- ``fd``: the UR5 and the xArm 7 (URDFs of example-robot-data), 4096 random states, float64, the viscous joint
-  damping of the URDF as the force: ``jl.accelerations(robot)`` vmapped and split over both CPU devices
-  (``jax_num_cpu_devices = 2``, ``shard_map`` over the batch as ``jl.simulate`` does), against
-  ``pin.abaInParallel(2, pool, q, v, −d·v, out)`` with ``pin.ModelPool(model, 2)``. Both are checked against each
-  other first (1e-9 relative). ``compile`` is the first call minus a later one; ``per state`` the best of a few
-  later calls over the batch.
-- ``chain``: serial chains of ``N`` revolute joints (axes alternating y, z; unit links) for ``N`` in 2 … 32, the
-  same two routes at batch 1024: the cost against the number of joints.
+Per robot (example-robot-data's URDFs; a serial chain of 64 revolute joints written here), float64:
 
-Why the curve bends: ABA is O(N) per state. The engine forms ``M`` column by column with Newton–Euler passes
-(``multibody/_recursive``: column ``k`` costs the subtree of joint ``k`` and its path to the root, O(N²) in all for a
-chain), then solves ``M q̈ = f`` with a plain-``jnp`` Cholesky (O(N³)). So the engine's cost per state grows like N²
-or faster against ABA's N, and its compile time with the size of the unrolled program.
+- ``build``: ``from_urdf`` (parse and assemble);
+- ``q̈``: ``jl.accelerations(robot)`` vmapped at batch 1, 64 and 4096 (the last split over both CPU devices with
+  ``shard_map``, as ``jl.simulate`` does): the first call's compile, and the per-state time of the best later call;
+  against ``pin.abaInParallel(2, pool, q, v, τ, out)`` at batch 4096, after both are checked against each other
+  (1e-9 relative; a free base's rates and accelerations converted between the 7 quaternion rates and Pinocchio's
+  6-d local velocity);
+- ``sim``: a 200-step RK4 ``jl.simulate`` of one trajectory; ``grad``: the gradient of a loss of its final state
+  with respect to all 200 × n joint torques (``with_actuators``, ``controls=``, reverse mode), against
+  ``pin.computeABADerivatives`` at one state × 200 (Pinocchio's per-step cost of the same derivatives);
+- ``Y``: the inertial regressor at batch 64.
 
-Run: ``python benchmarks/bench_multibody.py [N ...]`` (pin and example-robot-data installed; the machine's load,
-``os.getloadavg``, is printed beside the figures).
+The robot's evaluation (``_route.tree_backend``: ``unrolled`` scalar Newton–Euler for small trees, ``loops`` over
+the links beyond) is printed beside it. The machine's load (``os.getloadavg``) is printed with the figures.
+
+Run: ``python benchmarks/bench_multibody.py [--unrolled-budget=K] [robot ...]`` (pin and example-robot-data installed); robots: ur5,
+panda, solo12, talos, chain64 (default: all), or ``chainN`` for any N.
 """
 
 import os
+import re
 import sys
 import time
 from importlib import metadata
@@ -28,13 +31,19 @@ import jax
 jax.config.update("jax_num_cpu_devices", 2)
 jax.config.update("jax_enable_x64", True)
 
+import jax.numpy as jnp
 import numpy as np
 import pinocchio as pin
 from jax.sharding import Mesh, PartitionSpec
 
 import jaxlagrange as jl
+from jaxlagrange import _route
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "tests"))
+from helpers import chain_urdf  # the chain the scale tests use
 
 THREADS = 2
+STEPS = 200
 
 
 def erd_path(rel: str) -> str:
@@ -42,74 +51,173 @@ def erd_path(rel: str) -> str:
     return str(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{rel}"))
 
 
-def engine(robot):
+ROBOTS = {
+    "ur5": ("ur_description/urdf/ur5_robot.urdf", False),
+    "panda": ("panda_description/urdf/panda.urdf", False),
+    "solo12": ("solo_description/robots/solo12.urdf", True),
+    "talos": ("talos_data/robots/talos_full_v2.urdf", True),
+}
+
+
+def load(name):
+    """``(robot, pinocchio model, build seconds)``. Mimic joints are read as independent joints on both sides
+    (Pinocchio's default reading)."""
+    if name.startswith("chain"):
+        xml = chain_urdf(int(name[5:]))
+        t0 = time.perf_counter()
+        robot = jl.multibody.from_urdf(xml)
+        return robot, pin.buildModelFromXML(xml), time.perf_counter() - t0
+    rel, floating = ROBOTS[name]
+    path = erd_path(rel)
+    text = open(path).read()
+    kwargs = {"floating_base": floating}
+    t0 = time.perf_counter()
+    try:
+        robot = jl.multibody.from_urdf(path, mimic="independent", **kwargs)
+    except TypeError:  # no mimic option yet: the mimic tags dropped, which reads them as independent joints
+        robot = jl.multibody.from_urdf(re.sub(r"<mimic[^>]*/>", "", text), **kwargs)
+    build = time.perf_counter() - t0
+    model = pin.buildModelFromUrdf(path, pin.JointModelFreeFlyer()) if floating else pin.buildModelFromUrdf(path)
+    return robot, model, build
+
+
+def best(f, reps=3):
+    out = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f())
+        out.append(time.perf_counter() - t0)
+    return min(out)
+
+
+def timed_first(f):
+    t0 = time.perf_counter()
+    jax.block_until_ready(f())
+    return time.perf_counter() - t0
+
+
+def _quat_mul(a, b):
+    av, aw, bv, bw = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return np.concatenate([aw * bv + bw * av + np.cross(av, bv), aw * bw - np.sum(av * bv, -1, keepdims=True)], -1)
+
+
+def _rot(quat):
+    x, y, z, w = (quat[..., i] for i in range(4))
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+                     np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+                     np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def states(model, B, floating, rng):
+    """Random ``(q, v)`` of Pinocchio and the same states in the engine's coordinates ``(q, q̇)``."""
+    q = np.stack([pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq)) for _ in range(B)])
+    v = rng.normal(size=(B, model.nv))
+    if not floating:
+        return q, v, q, v
+    quat = q[:, 3:7]
+    R = _rot(quat)
+    qdot = np.concatenate([np.einsum("bij,bj->bi", R, v[:, :3]),
+                           0.5 * _quat_mul(quat, np.concatenate([v[:, 3:6], np.zeros((B, 1))], -1)), v[:, 6:]], -1)
+    return q, v, q, qdot
+
+
+def to_pinocchio_acceleration(q, qdot, qddot, floating):
+    """The engine's q̈ as Pinocchio's v̇ (local): ``v̇ = Rᵀ p̈ − ω × v`` and ``ω̇ = 2 vec(quat̄ ⊗ quaẗ)``."""
+    if not floating:
+        return qddot
+    quat = q[:, 3:7]
+    R = _rot(quat)
+    conj = quat * np.array([-1, -1, -1, 1])
+    w = 2 * _quat_mul(conj, qdot[:, 3:7])[:, :3]
+    vloc = np.einsum("bji,bj->bi", R, qdot[:, :3])
+    return np.concatenate([np.einsum("bji,bj->bi", R, qddot[:, :3]) - np.cross(w, vloc),
+                           2 * _quat_mul(conj, qddot[:, 3:7])[:, :3], qddot[:, 7:]], -1)
+
+
+def accelerations(robot, sharded):
     acc = jax.vmap(jl.accelerations(robot), (0, 0, None))
+    if not sharded:
+        return jax.jit(lambda q, v: acc(q, v, 0.0))
     mesh = Mesh(np.asarray(jax.devices()), ("b",))
     split = PartitionSpec("b")
     return jax.jit(jax.shard_map(lambda q, v: acc(q, v, 0.0), mesh=mesh, in_specs=(split, split), out_specs=split,
                                  check_vma=False))
 
 
-def best(f, reps=5):
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        f()
-        out.append(time.perf_counter() - t0)
-    return min(out)
-
-
-def compare(robot, model, B, rng):
-    n = robot.n
-    q = rng.uniform(-np.pi, np.pi, (B, n))
-    v = rng.normal(size=(B, n))
-    d = np.asarray(robot.damping, dtype=np.float64)
-    f = engine(robot)
-    t0 = time.perf_counter()
-    a = np.asarray(f(q, v).block_until_ready())
-    first = time.perf_counter() - t0
-    t_eng = best(lambda: f(q, v).block_until_ready())
+def bench(name, rng):
+    robot, model, build = load(name)
+    floating = "root_joint.qw" in robot.coords or any(c.endswith(".qw") for c in robot.coords)
+    backend = robot.model.euler_lagrange_terms
+    backend = "autodiff" if backend is None else backend.args[0]
+    row = {"robot": name, "n": robot.n, "links": len(robot.tree.links), "backend": backend, "build": build}
+    d = np.asarray(robot.damping)
+    for B in (1, 64, 4096):
+        qp, vp, q, qd = states(model, B, floating, rng)
+        f = accelerations(robot, sharded=B >= 64)
+        row[f"compile{B}"] = timed_first(lambda: f(q, qd))
+        row[f"run{B}"] = best(lambda: f(q, qd)) / B * 1e6
+    a = np.asarray(f(q, qd))
     pool = pin.ModelPool(model, THREADS)
-    qp, vp, tau = (np.asfortranarray(x.T) for x in (q, v, -d * v))
-    out = np.zeros((model.nv, B), order="F")
-    pin.abaInParallel(THREADS, pool, qp, vp, tau, out)
-    err = np.abs(a - out.T).max() / np.abs(out).max()
-    assert err < 1e-9, err
-    t_pin = best(lambda: pin.abaInParallel(THREADS, pool, qp, vp, tau, out))
-    return first - t_eng, t_eng / B * 1e6, t_pin / B * 1e6, err
+    tau = -(d * qd)
+    if floating:  # the engine's damping acts on the joints only (no free-joint damping): Pinocchio's τ on v
+        tau = np.concatenate([np.zeros((len(q), 6)), tau[:, 7:]], -1)
+    qpf, vpf, tauf = (np.asfortranarray(x.T) for x in (qp, vp, tau))
+    out = np.zeros((model.nv, len(q)), order="F")
+    pin.abaInParallel(THREADS, pool, qpf, vpf, tauf, out)
+    ours = to_pinocchio_acceleration(q, qd, a, floating)
+    row["err"] = float(np.abs(ours - out.T).max() / np.abs(out).max())
+    row["pin4096"] = best(lambda: pin.abaInParallel(THREADS, pool, qpf, vpf, tauf, out)) / len(q) * 1e6
+
+    # one trajectory: a 200-step rollout and the gradient of its final state in the torques
+    driven = robot.with_actuators()
+    q0, qd0 = jnp.asarray(q[0]), jnp.asarray(qd[0])
+    U = jnp.zeros((STEPS, robot.n))
+
+    def final(U):
+        tr = jl.simulate(driven, q0, qd0, dt=1e-3, steps=STEPS, controls=U, save_every=STEPS)
+        return jnp.sum(tr.q[-1] ** 2)
+
+    sim = jax.jit(final)
+    row["sim_compile"] = timed_first(lambda: sim(U))
+    row["sim_run"] = best(lambda: sim(U)) * 1e3
+    grad = jax.jit(jax.grad(final))
+    row["grad_compile"] = timed_first(lambda: grad(U))
+    row["grad_run"] = best(lambda: grad(U)) * 1e3
+    data = pin.Data(model)
+    t0 = time.perf_counter()
+    for _ in range(STEPS):
+        pin.computeABADerivatives(model, data, qp[0], vp[0], tau[0])
+    row["pin_grad"] = (time.perf_counter() - t0) * 1e3
+
+    Yf = jax.jit(jax.vmap(jl.multibody.regressor(robot)))
+    qq, vv = jnp.asarray(q[:64]), jnp.asarray(qd[:64])
+    row["Y_compile"] = timed_first(lambda: Yf(qq, vv, vv))
+    row["Y_run"] = best(lambda: Yf(qq, vv, vv)) / 64 * 1e6
+    return row
 
 
-def chain_urdf(N: int) -> str:
-    links = "".join(
-        f'<link name="l{i}"><inertial><origin xyz="0.5 0 0"/><mass value="1"/>'
-        f'<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.09" iyz="0" izz="0.09"/></inertial></link>'
-        for i in range(N + 1)
-    )
-    joints = "".join(
-        f'<joint name="j{i:02d}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>'
-        f'<origin xyz="{0.0 if i == 0 else 1.0} 0 0"/><axis xyz="0 {(i + 1) % 2} {i % 2}"/>'
-        f'<limit lower="-3" upper="3" effort="1" velocity="1"/><dynamics damping="0.1"/></joint>'
-        for i in range(N)
-    )
-    return f'<robot name="chain{N}">{links}{joints}</robot>'
-
-
-def main(Ns):
+def main(names):
     rng = np.random.default_rng(0)
-    print(f"devices {jax.devices()}, pin {pin.__version__}, load {os.getloadavg()[0]:.1f}")
-    print("\nforward dynamics, batch 4096, float64 (per state: µs)")
-    print(f"{'robot':>8} {'compile s':>10} {'engine':>8} {'pinocchio':>10} {'ratio':>6} {'max rel err':>12}")
-    for name, rel in (("UR5", "ur_description/urdf/ur5_robot.urdf"), ("xArm 7", "xarm_description/urdf/xarm7.urdf")):
-        path = erd_path(rel)
-        c, te, tp, err = compare(jl.multibody.from_urdf(path), pin.buildModelFromUrdf(path), 4096, rng)
-        print(f"{name:>8} {c:10.1f} {te:8.2f} {tp:10.2f} {te / tp:6.1f} {err:12.1e}", flush=True)
-    print(f"\nchains of N revolute joints, batch 1024 (per state: µs), load {os.getloadavg()[0]:.1f}")
-    print(f"{'N':>4} {'compile s':>10} {'engine':>8} {'pinocchio':>10} {'ratio':>6}")
-    for N in Ns:
-        xml = chain_urdf(N)
-        c, te, tp, _ = compare(jl.multibody.from_urdf(xml), pin.buildModelFromXML(xml), 1024, rng)
-        print(f"{N:4d} {c:10.1f} {te:8.2f} {tp:10.2f} {te / tp:6.1f}", flush=True)
+    print(f"devices {jax.devices()}, pin {pin.__version__}, unrolled budget {_route._UNROLLED_BUDGET}")
+    head = (f"{'robot':>8} {'n':>3} {'links':>5} {'backend':>8} {'build s':>7} | q̈ compile s (B=1/64/4096) | "
+            f"q̈ µs/state (B=1/64/4096) | pin µs | ratio | err    | sim c s  ms | grad c s  ms | pin grad ms | "
+            f"Y c s  µs | load")
+    print(head)
+    for name in names:
+        r = bench(name, rng)
+        print(f"{r['robot']:>8} {r['n']:3d} {r['links']:5d} {r['backend']:>8} {r['build']:7.2f} | "
+              f"{r['compile1']:6.1f} {r['compile64']:6.1f} {r['compile4096']:6.1f}    | "
+              f"{r['run1']:7.1f} {r['run64']:6.2f} {r['run4096']:6.2f}   | {r['pin4096']:6.2f} | "
+              f"{r['run4096'] / r['pin4096']:5.2f} | {r['err']:.0e} | {r['sim_compile']:5.1f} {r['sim_run']:6.1f} | "
+              f"{r['grad_compile']:5.1f} {r['grad_run']:6.1f} | {r['pin_grad']:11.2f} | "
+              f"{r['Y_compile']:5.1f} {r['Y_run']:5.1f} | {os.getloadavg()[0]:.1f}", flush=True)
+        assert r["err"] < 1e-9, r
 
 
 if __name__ == "__main__":
-    main([int(a) for a in sys.argv[1:]] or [2, 4, 8, 16, 32])
+    args = sys.argv[1:]
+    for a in [a for a in args if a.startswith("--unrolled-budget=")]:
+        # the crossover between the two evaluations, set for a side-by-side measurement of both
+        _route._UNROLLED_BUDGET = int(a.split("=")[1])
+        args.remove(a)
+    main(args or ["ur5", "panda", "solo12", "talos", "chain64"])

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ._entries import el_entries, shaped_like
 from ._linalg import solve, solve_entries
-from ._problem import Problem, as_time, call_forces, make_problem, structured_terms
+from ._problem import Problem, as_time, call_forces, make_problem, structured_dynamics, structured_terms
 
 
 def state_pair(name: str, q, qdot):
@@ -88,6 +88,9 @@ def el_accelerations(problem: Problem, q, qdot, t):
     if problem.route == "entries":
         M, f = el_entries(problem, q, qdot, t)
         return shaped_like(q, solve_entries(M, [f], problem.solver)[0])
+    own = structured_dynamics(problem.lagrangian)
+    if own is not None:
+        return own(q, qdot, t, force(problem, q, qdot, t))
     M, f = el_terms(problem, q, qdot, t)
     return solve(M, f, problem.solver)
 

@@ -216,6 +216,15 @@ def structured_terms(L: Callable) -> Callable | None:
     return getattr(L, "euler_lagrange_terms", None)
 
 
+def structured_dynamics(L: Callable) -> Callable | None:
+    """The Lagrangian's own forward dynamics, ``(q, q̇, t, Q) -> q̈`` solving ``M q̈ = f + Q``, when it carries one
+    (the attribute ``forward_dynamics``: a large ``jl.multibody`` tree's articulated-body algorithm), else
+    ``None``; a System is looked through. Used for unconstrained motion on the array route."""
+    while isinstance(L, System):
+        L = L.lagrangian
+    return getattr(L, "forward_dynamics", None)
+
+
 def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]:
     """``(size, trig, lookup)``: the scalar operations of ``L``'s program at states shaped like ``q`` (``None``
     when ``n`` is too large for the entry route, untraced), whether ``L`` or the forces call ``sin`` or ``cos``,

@@ -74,6 +74,9 @@ _ENTRIES_BUDGET = 400
 # A kinematic tree's Newton–Euler terms are unrolled on scalar entries (``multibody/_recursive``) while
 # coordinates × links stays within this budget, and evaluated by loops over the links (``multibody/_tree``) beyond.
 _UNROLLED_BUDGET = 72
+# Unconstrained motion of a tree with at least this many coordinates (and no free joint) takes the articulated-body
+# algorithm (O(N) per state) instead of forming M and solving (O(N³)).
+_ARTICULATED_MIN_N = 16
 # Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.
 _FAST_MIN_BATCH = 16
 # Reverse mode keeps one carried state per step (a flat scan of checkpointed steps) while they fit in this many
@@ -187,10 +190,14 @@ def near_divisor(n: int, target: int) -> int:
     return min(divisors, key=lambda d: abs(math.log(d / target)))
 
 
-def tree_backend(tree, *, unrolled: bool, loops: bool) -> str | None:
+def tree_backend(tree, *, unrolled: bool, loops: bool, forward: bool = False) -> str | None:
     """How a kinematic tree's ``M q̈ = f`` is evaluated (module table): ``"unrolled"`` (Newton–Euler on scalar
     entries, folded at trace time), ``"loops"`` (scans over array data: the program does not grow with the tree)
-    or ``None`` (neither covers the tree: autodiff of ``L``). ``unrolled``/``loops``: whether each covers it."""
+    or ``None`` (neither covers the tree: autodiff of ``L``). ``unrolled``/``loops``: whether each covers it.
+    ``forward``: asked for unconstrained ``q̈`` alone, where ``"articulated"`` (the articulated-body algorithm on
+    the loops) may be the answer."""
+    if forward and loops and tree.n >= _ARTICULATED_MIN_N:
+        return "articulated"
     if unrolled and tree.n * len(tree.links) <= _UNROLLED_BUDGET:
         return "unrolled"
     return "loops" if loops else None

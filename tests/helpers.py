@@ -25,3 +25,20 @@ def double_pendulum_eom(q, v, g=9.81):
     a1 = (-s * (w2**2 + w1**2 * c) - g * (2 * jnp.sin(th1) - c * jnp.sin(th2))) / den
     a2 = (s * (2 * w1**2 + w2**2 * c) + 2 * g * (jnp.sin(th1) * c - jnp.sin(th2))) / den
     return jnp.stack([a1, a2])
+
+
+def chain_urdf(N: int) -> str:
+    """A serial chain of ``N`` revolute joints as URDF text: unit links along x with their centre of mass at the
+    middle, axes alternating y and z, viscous damping 0.1 (for the scale tests and benchmarks/bench_multibody)."""
+    links = "".join(
+        f'<link name="l{i}"><inertial><origin xyz="0.5 0 0"/><mass value="1"/>'
+        f'<inertia ixx="0.01" ixy="0" ixz="0" iyy="0.09" iyz="0" izz="0.09"/></inertial></link>'
+        for i in range(N + 1)
+    )
+    joints = "".join(
+        f'<joint name="j{i:04d}" type="revolute"><parent link="l{i}"/><child link="l{i + 1}"/>'
+        f'<origin xyz="{0.0 if i == 0 else 1.0} 0 0"/><axis xyz="0 {(i + 1) % 2} {i % 2}"/>'
+        f'<limit lower="-3" upper="3" effort="1" velocity="1"/><dynamics damping="0.1"/></joint>'
+        for i in range(N)
+    )
+    return f'<robot name="chain{N}">{links}{joints}</robot>'

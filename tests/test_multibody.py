@@ -461,7 +461,8 @@ def test_newton_euler_terms_equal_autodiff_of_the_lagrangian(robots):
             # and the engine's public path takes them: the accelerations of the robot solve M q̈ = f − d q̇
             a = jl.accelerations(robot)(q, v, 0.0)
             np.testing.assert_allclose(M2 @ a, f2 - robot.damping * v, rtol=0, atol=1e-9 * np.abs(f2).max())
-    assert robots["double_pendulum_floating"].model.euler_lagrange_terms is None  # free joints: autodiff
+    # a free base takes the loops over the links (multibody/_tree; tests/test_multibody_tree.py checks them)
+    assert robots["double_pendulum_floating"].model.euler_lagrange_terms.args == ("loops",)
 
 
 @pytest.mark.slow

@@ -321,6 +321,21 @@ class Model:
                                       loops=_tree.supported(self.tree))  # fmt: skip
         return None if backend is None else functools.partial(self._terms, backend)
 
+    @property
+    def forward_dynamics(self) -> Callable | None:
+        """``(q, q̇, t, Q) -> q̈`` solving ``M q̈ = f + Q`` by the articulated-body algorithm (``_tree``, O(N) per
+        state, no ``M`` formed), which the engine uses for unconstrained motion when ``_route.tree_backend`` picks
+        it (a large tree without a free joint or an ``extra`` term); else ``None``."""
+        if self.extra is not None or not _tree.forward_dynamics_supported(self.tree):
+            return None
+        if _route.tree_backend(self.tree, unrolled=False, loops=True, forward=True) != "articulated":
+            return None
+        return self._articulated
+
+    def _articulated(self, q, qdot, t, Q):
+        theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
+        return _tree.forward_dynamics(self.tree, theta, self.gravity, q, qdot, Q)
+
     def _terms(self, backend, q, qdot, t):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
         evaluate = _recursive.euler_lagrange_terms if backend == "unrolled" else _tree.euler_lagrange_terms

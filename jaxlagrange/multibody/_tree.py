@@ -163,19 +163,24 @@ def _mm(A, B):
         return jnp.matmul(A, B)
     return jnp.stack([jnp.stack([sum(A[..., i, k] * B[..., k, j] for k in range(3)) for j in range(3)], -1)
                       for i in range(3)], -2)
-MODE = "comp"
+MODE = "dot"
+
+
+# The Levi-Civita symbol: ``(a × b)_i = ε_ijk a_j b_k`` and ``[v]×_ik = ε_ijk v_j``, each one contraction (writing
+# them by components costs two slices per component, which made the program four times longer).
+_EPS = np.zeros((3, 3, 3))
+_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
+_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
 
 
 def _cross(a, b):
-    return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1], a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
-                      a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], -1)  # fmt: skip
+    """``a × b`` over leading axes."""
+    return jnp.einsum("ijk,...j,...k->...i", _EPS.astype(a.dtype), a, b)
 
 
 def _skew(v):
     """``[v]×`` of ``(..., 3)``, ``(..., 3, 3)``."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = jnp.zeros_like(x)
-    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
+    return jnp.einsum("ijk,...j->...ik", _EPS.astype(v.dtype), v)
 
 
 def _rodrigues(axis, c, s):
@@ -376,3 +381,65 @@ def inverse_dynamics(tree, theta, gravity, q, qdot, qddot):
         quat, rate, acc = q[k : k + 4], qdot[k : k + 4], qddot[k : k + 4]
         tau = tau.at[k : k + 4].add(_regularizer(lay, theta, tree) * (jnp.dot(quat, acc) + jnp.dot(rate, rate)) * quat)
     return tau
+
+
+def _spatial_inertia(m, h, I):
+    """The 6×6 ``[[m 1, −[h]×], [[h]×, I_O]]`` of ``(m, h, I_O)`` (motion ``(v; ω)``, force ``(f; n)``)."""
+    eye = jnp.eye(3, dtype=h.dtype)
+    H = _skew(h)
+    top = jnp.concatenate([m[..., None, None] * eye, -H], axis=-1)
+    return jnp.concatenate([top, jnp.concatenate([H, I], axis=-1)], axis=-2)
+
+
+def forward_dynamics_supported(tree) -> bool:
+    """Whether ``forward_dynamics`` covers the tree: no free joint (one coordinate per loop link)."""
+    return supported(tree) and layout(tree).free_link < 0
+
+
+def forward_dynamics(tree, theta, gravity, q, qdot, tau):
+    """``q̈ = M⁻¹ (f + τ)`` by the articulated-body algorithm (Featherstone), O(N) per state with no ``M`` formed:
+    in world axes the articulated inertias of a subtree add without transforms, so one reverse scan over the links
+    gives each joint's ``U = I^A S``, ``D = S·U``, ``u = τ − S·p^A`` and hands its parent ``I^a = I^A − U Uᵀ/D``,
+    ``p^a = p^A + I^a c + U u/D`` (``c = V × S q̇``, the joint's bias acceleration), and one forward scan gives
+    ``q̈ = (u − U·a_p')/D`` with ``a_p' = a_p + c``, ``a = a_p' + S q̈``, from the root's ``a_0 = (−g; 0)``."""
+    lay = layout(tree)
+    q, qdot, tau = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(tau)
+    dtype = q.dtype
+    R, p = _kinematics(lay, q)
+    S, _ = _subspaces(lay, R, p, q)
+    m, h, I = _world_parameters(lay, theta, R, p)
+    A = jnp.asarray(lay.ancestry, dtype)
+    U = S * qdot[:, None]
+    V = A @ U  # link velocities, (N, 6)
+    N = len(lay.parents)
+    k = lay.coord  # the coordinate of each loop link (the root's is masked)
+    S_l, qd_l, tau_l = S[k], qdot[k], tau[k]
+    c = _cross_motion(V, S_l * qd_l[:, None])  # c_i = V_i × S_i q̇_i
+    IA = _spatial_inertia(m, h, I)
+    pA = _cross_force(V, _apply_inertia(m, h, I, V))
+
+    def back(carry, x):
+        IA, pA = carry
+        i, parent, s, c_i, tau_i = x
+        Ui = IA[i] @ s
+        Di = s @ Ui
+        ui = tau_i - s @ pA[i]
+        Ia = IA[i] - jnp.outer(Ui, Ui) / Di
+        pa = pA[i] + Ia @ c_i + Ui * (ui / Di)
+        return (IA.at[parent].add(Ia), pA.at[parent].add(pa)), (Ui, Di, ui)
+
+    idx = np.arange(N - 1, 0, -1, dtype=np.int32)
+    xs = (idx, lay.parents[idx], S_l[idx], c[idx], tau_l[idx])
+    _, (Us, Ds, us) = jax.lax.scan(back, (IA, pA), xs)
+    Us, Ds, us = Us[::-1], Ds[::-1], us[::-1]  # links 1 … N−1
+
+    def forth(acc, x):
+        i, parent, s, c_i, Ui, Di, ui = x
+        a = acc[parent] + c_i
+        qdd = (ui - Ui @ a) / Di
+        return acc.at[i].set(a + s * qdd), qdd
+
+    a0 = jnp.zeros((N, 6), dtype).at[0, :3].set(-jnp.asarray(gravity, dtype))
+    fwd = np.arange(1, N, dtype=np.int32)
+    _, qdd = jax.lax.scan(forth, a0, (fwd, lay.parents[fwd], S_l[fwd], c[fwd], Us, Ds, us))
+    return jnp.zeros_like(q).at[k[1:]].set(qdd)
