@@ -118,7 +118,8 @@ def _talos_path():
 @pytest.mark.slow
 def test_talos_with_a_free_base_matches_pinocchio():
     # The whole Talos (44 joints, mimic joints read as independent, Pinocchio's default) on a free-flyer root:
-    # the engine's constrained accelerations (quaternion on the unit sphere) equal pin.aba converted to
+    # the engine's constrained accelerations (quaternion on the unit sphere, the URDF's joint damping) equal the
+    # damped pin.aba converted to
     # Pinocchio's local velocities, to 1e-10.
     import re
 

@@ -443,3 +443,14 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
     fwd = np.arange(1, N, dtype=np.int32)
     _, qdd = jax.lax.scan(forth, a0, (fwd, lay.parents[fwd], S_l[fwd], c[fwd], Us, Ds, us))
     return jnp.zeros_like(q).at[k[1:]].set(qdd)
+
+
+def regressor(tree, gravity, q, qdot, qddot):
+    """``Y (n, 10·bodies)`` with ``τ = M q̈ − f = Y θ`` (``θ`` the bodies' standard parameters stacked in
+    ``tree.bodies`` order, ``inertial_vector``'s): ``τ`` is linear in ``θ`` (the forces ``F = I A + V ×* I V`` are
+    linear in the inertias, and so is the free joint's term), so ``Y`` is its derivative in ``θ``; forward mode
+    carries tangents only from the inertias on, never through the kinematics, which do not depend on ``θ``."""
+    dtype = jnp.result_type(q)
+    zero = jnp.zeros((len(tree.bodies), 10), dtype)
+    Y = jax.jacfwd(lambda th: inverse_dynamics(tree, tuple(th), gravity, q, qdot, qddot))(zero)
+    return Y.reshape(tree.n, -1)

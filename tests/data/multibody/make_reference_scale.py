@@ -6,7 +6,7 @@ Run from the repository root with pin installed: ``python tests/data/multibody/m
 - ``chain64``: the serial chain of 64 revolute joints of ``tests/helpers.chain_urdf``: at random states the mass
   matrix ``pin.crba`` (upper triangle mirrored) and the damped forward dynamics ``pin.aba(q, v, −d·v)``.
 - ``talos``: example-robot-data's Talos (``talos_full_v2.urdf``) with a free-flyer root and its mimic joints read
-  as independent joints (Pinocchio's default reading): ``pin.aba(q, v, 0)`` at random states, Pinocchio's
+  as independent joints (Pinocchio's default reading): the damped ``pin.aba(q, v, −d·v)`` at random states, Pinocchio's
   configuration as it is (``(x, y, z, q_x, q_y, q_z, q_w)``, local velocities ``(v, ω)``), and the joint names.
 """
 
@@ -45,7 +45,7 @@ def main():
     for _ in range(3):
         qi = pin.randomConfiguration(model, -np.ones(model.nq), np.ones(model.nq))
         vi = rng.normal(size=model.nv)
-        qs.append(qi), vs.append(vi), accs.append(pin.aba(model, data, qi, vi, np.zeros(model.nv)).copy())
+        qs.append(qi), vs.append(vi), accs.append(pin.aba(model, data, qi, vi, -model.damping * vi).copy())
     out.update({"talos/q": np.array(qs), "talos/v": np.array(vs), "talos/aba": np.array(accs),
                 "talos/names": np.array(list(model.names[2:]))})  # fmt: skip
     np.savez_compressed(HERE / "reference_scale.npz", **out)
