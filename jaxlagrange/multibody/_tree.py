@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._spatial import matvec, sadd, smul, ssum, vadd, vcross, vdot, vscale
+
 __all__ = ["Layout", "layout", "supported", "euler_lagrange_terms", "inverse_dynamics"]
 
 
@@ -144,50 +146,49 @@ def layout(tree) -> Layout:
     )  # fmt: skip
 
 
-# Small matrix products written as broadcasts and sums: XLA:CPU fuses them into the surrounding elementwise loop,
-# where a batched dot of 3×3 blocks runs as many tiny library calls.
-def _mv(A, x):
-    """``A x`` over leading axes, ``(..., i, j) × (..., j)``."""
-    if MODE == "sum":
-        return jnp.sum(A * x[..., None, :], axis=-1)
-    if MODE == "dot":
-        return jnp.matmul(A, x[..., None])[..., 0]
-    return jnp.stack([sum(A[..., i, k] * x[..., k] for k in range(3)) for i in range(3)], -1)
+# Every per-link quantity is carried by components: a 3-vector as a tuple of three arrays over the links (or the
+# coordinates), a 3×3 as rows of such arrays, so that the program is a short list of elementwise operations on
+# ``(N,)`` arrays (``(B, N)`` under ``vmap``), which XLA:CPU fuses into loops over the batch. Why not ``(N, 3, 3)``
+# arrays: XLA:CPU runs a dot of 3×3 blocks batched over states as many tiny library calls (measured on the UR5,
+# batch 4096: 4-5× the time of the whole evaluation by components), and slicing the components out of a stacked
+# axis again and again made the program several times longer. The helpers are ``_spatial``'s, which work on any
+# entries; the constant geometry enters as NumPy arrays over the links.
 
 
-def _mm(A, B):
-    """``A B`` over leading axes, ``(..., i, k) × (..., k, j)``."""
-    if MODE == "sum":
-        return jnp.sum(A[..., :, :, None] * B[..., None, :, :], axis=-2)
-    if MODE == "dot":
-        return jnp.matmul(A, B)
-    return jnp.stack([jnp.stack([sum(A[..., i, k] * B[..., k, j] for k in range(3)) for j in range(3)], -1)
-                      for i in range(3)], -2)
-MODE = "dot"
+def _mmul(A, B):
+    """``A B`` for 3×3s given as rows of entries."""
+    return tuple(tuple(ssum(smul(A[i][k], B[k][j]) for k in range(3)) for j in range(3)) for i in range(3))
 
 
-# The Levi-Civita symbol: ``(a × b)_i = ε_ijk a_j b_k`` and ``[v]×_ik = ε_ijk v_j``, each one contraction (writing
-# them by components costs two slices per component, which made the program four times longer).
-_EPS = np.zeros((3, 3, 3))
-_EPS[0, 1, 2] = _EPS[1, 2, 0] = _EPS[2, 0, 1] = 1.0
-_EPS[0, 2, 1] = _EPS[2, 1, 0] = _EPS[1, 0, 2] = -1.0
+def _rows(A) -> tuple:
+    """A ``(..., 3, 3)`` array's rows of entries ``A[..., i, j]``."""
+    return tuple(tuple(A[..., i, j] for j in range(3)) for i in range(3))
 
 
-def _cross(a, b):
-    """``a × b`` over leading axes."""
-    return jnp.einsum("ijk,...j,...k->...i", _EPS.astype(a.dtype), a, b)
+def _entries(a) -> tuple:
+    """A ``(..., 3)`` array's entries."""
+    return tuple(a[..., i] for i in range(3))
+
+
+def _pick(x, index: np.ndarray):
+    """``x[index]`` for a constant index: a slice when it is a range (the usual case: one coordinate per link)."""
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return x[int(index[0]) : int(index[0]) + len(index)]
+    return x[index]
+
+
+def _rodrigues(axis: tuple, c, s) -> tuple:
+    """``Rot(a, θ) = c 1 + s [a]× + (1 − c) a aᵀ`` as rows of entries over the links (``axis``: NumPy entries)."""
+    K = ((0.0, -axis[2], axis[1]), (axis[2], 0.0, -axis[0]), (-axis[1], axis[0], 0.0))
+    return tuple(tuple(sadd(sadd(smul(float(i == j), c), smul(K[i][j], s)), axis[i] * axis[j] * (1.0 - c))
+                       for j in range(3)) for i in range(3))  # fmt: skip
 
 
 def _skew(v):
-    """``[v]×`` of ``(..., 3)``, ``(..., 3, 3)``."""
-    return jnp.einsum("ijk,...j->...ik", _EPS.astype(v.dtype), v)
-
-
-def _rodrigues(axis, c, s):
-    """``Rot(a, θ) = c 1 + s [a]× + (1 − c) a aᵀ`` per link, from ``c = cos θ``, ``s = sin θ``: ``(N, 3, 3)``."""
-    eye = jnp.eye(3, dtype=c.dtype)
-    return (c[:, None, None] * eye + s[:, None, None] * _skew(axis)
-            + (1.0 - c)[:, None, None] * axis[:, :, None] * axis[:, None, :])  # fmt: skip
+    """``[v]×`` of ``(..., 3)``, ``(..., 3, 3)`` (the free joint's small blocks)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = jnp.zeros_like(x)
+    return jnp.stack([jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2)
 
 
 def _quaternion(quat):
@@ -200,100 +201,150 @@ def _quaternion(quat):
 
 
 def _kinematics(lay: Layout, q):
-    """Every loop link's ``(R_i, p_i)`` in the world, ``(N, 3, 3)`` and ``(N, 3)``: one scan over the links."""
+    """Every loop link's ``(R_i, p_i)`` in the world, as rows of entries and entries over the links: the joints'
+    own transforms ``R_o Rot(a, q)``, ``p_o + R_o a q`` for all links at once, then one scan over the links that
+    composes each with its parent's (``R_i = R_p R_j``, ``p_i = p_p + R_p p_j``)."""
     dtype = q.dtype
     N = len(lay.parents)
-    axis = jnp.asarray(lay.axis, dtype)
-    angle = jnp.asarray(lay.turns, dtype) * q[lay.coord]
-    # the joint's whole constant-then-moving transform, R_o Rot(a, q) and p_o + R_o a q, before the scan
-    Ro = jnp.asarray(lay.Ro, dtype)
-    Rj = _mm(Ro, _rodrigues(axis, jnp.cos(angle), jnp.sin(angle)))
-    pj = jnp.asarray(lay.po, dtype) + _mv(Ro, (jnp.asarray(lay.slides, dtype) * q[lay.coord])[:, None] * axis)
+    qk = q[lay.coord]
+    angle = lay.turns * qk
+    axis = tuple(lay.axis[:, i] for i in range(3))
+    Ro = _rows(lay.Ro)
+    Rj = _mmul(Ro, _rodrigues(axis, jnp.cos(angle), jnp.sin(angle)))
+    pj = vadd(_entries(lay.po), matvec(Ro, vscale(lay.slides * qk, axis)))
+    rows = [*(x for row in Rj for x in row), *pj]
     if lay.free_link >= 0:
         k, b = lay.free_start, lay.free_link
         Rq, _ = _quaternion(q[k + 3 : k + 7])
-        Rj = Rj.at[b].set(Ro[b] @ Rq)
-        pj = pj.at[b].set(pj[b] + Ro[b] @ q[k : k + 3])  # p_b = p_o + R_o r
+        Rb = jnp.asarray(lay.Ro[b], dtype) @ Rq
+        pb = jnp.asarray(lay.po[b], dtype) + jnp.asarray(lay.Ro[b], dtype) @ q[k : k + 3]  # p_b = p_o + R_o r
+        rows = [x.at[b].set(v) for x, v in zip(rows, [*Rb.reshape(9), *pb])]
+    joint = jnp.stack([jnp.broadcast_to(jnp.asarray(x, dtype), (N,)) for x in rows], axis=1)  # (N, 12)
 
-    def step(carry, x):
-        R_all, p_all = carry
-        i, parent, Rj_i, pj_i = x
-        Rp, pp = R_all[parent], p_all[parent]
-        return (R_all.at[i].set(_mm(Rp, Rj_i)), p_all.at[i].set(pp + _mv(Rp, pj_i))), None
+    def step(C, x):
+        i, parent, own = x
+        par = _row(C, parent)
+        Rp, pp = tuple(tuple(par[3 * r + c] for c in range(3)) for r in range(3)), tuple(par[9 + c] for c in range(3))
+        Rl, pl = tuple(tuple(own[3 * r + c] for c in range(3)) for r in range(3)), tuple(own[9 + c] for c in range(3))
+        R = _mmul(Rp, Rl)
+        p = vadd(pp, matvec(Rp, pl))
+        return _set_row(C, i, jnp.stack([*(x for row in R for x in row), *p])), None
 
-    R0 = jnp.broadcast_to(jnp.eye(3, dtype=dtype), (N, 3, 3))
-    p0 = jnp.zeros((N, 3), dtype)
-    xs = (np.arange(1, N, dtype=np.int32), lay.parents[1:], Rj[1:], pj[1:])
-    (R, p), _ = jax.lax.scan(step, (R0, p0), xs)
-    return R, p
+    C0 = jnp.zeros((N, 12), dtype).at[:, jnp.array([0, 4, 8])].set(1.0)
+    xs = (np.arange(1, N, dtype=np.int32), lay.parents[1:], joint[1:])
+    C, _ = jax.lax.scan(step, C0, xs, unroll=_UNROLL)
+    return tuple(tuple(C[:, 3 * r + c] for c in range(3)) for r in range(3)), tuple(C[:, 9 + c] for c in range(3))
+
+
+# Rows of a scan's carry are read and written by ``dynamic_slice`` and ``dynamic_update_slice`` on the leading (link)
+# axis: ``x[i]`` and ``x.at[i].set`` with a traced ``i`` become a gather and a scatter, which XLA:CPU runs as a
+# serial loop (the UR5's kinematics took 5× the whole unrolled evaluation that way).
+# Scans over the links take this many links per trip: the loop's per-trip cost is paid once per group, and the
+# program stays bounded (it does not grow past this many copies of the body).
+_UNROLL = 8
+
+
+def _row(C, i):
+    return jax.lax.dynamic_index_in_dim(C, i, axis=0, keepdims=False)
+
+
+def _set_row(C, i, value):
+    return jax.lax.dynamic_update_index_in_dim(C, value, i, axis=0)
+
+
+def _add_row(C, i, value):
+    return _set_row(C, i, _row(C, i) + value)
 
 
 def _subspaces(lay: Layout, R, p, q):
-    """``S (n, 6)``: each coordinate's motion subspace (linear; angular) in world axes about the world origin; and
-    for a free joint its ``E`` (for the bias acceleration)."""
+    """``S``: each coordinate's motion subspace (linear; angular, six entries over the coordinates) in world axes
+    about the world origin; and for a free joint its ``E`` (for the bias acceleration)."""
     dtype = q.dtype
     link = lay.link_of
-    s = _mv(R[link], jnp.asarray(lay.axis[link], dtype))  # R_ℓ a_ℓ (for a length R_ℓ = R_p R_o: a slides with it)
-    turn = jnp.asarray(lay.one_dof * (1.0 - lay.prismatic), dtype)[:, None]
-    slide = jnp.asarray(lay.prismatic, dtype)[:, None]
-    S = jnp.concatenate([turn * _cross(p[link], s) + slide * s, turn * s], axis=1)
+    Rl = tuple(tuple(_pick(x, link) for x in row) for row in R)
+    s = matvec(Rl, tuple(lay.axis[link, i] for i in range(3)))  # R_ℓ a_ℓ (for a length R_ℓ = R_p R_o)
+    turn, slide = lay.one_dof * (1.0 - lay.prismatic), lay.prismatic
+    lin = vadd(vscale(turn, vcross(tuple(_pick(x, link) for x in p), s)), vscale(slide, s))
+    S = [*lin, *vscale(turn, s)]
+    S = [jnp.broadcast_to(jnp.asarray(x, dtype), (lay.n,)) for x in S]
     E = None
     if lay.free_link >= 0:
         b, k = lay.free_link, lay.free_start
         _, E = _quaternion(q[k + 3 : k + 7])
-        W = R[b] @ E  # (3, 4): ω = W quaṫ
-        lin = jnp.concatenate([jnp.asarray(lay.Ro[b], dtype), _skew(p[b]) @ W], axis=1)  # −ω × p = [p]× ω
-        ang = jnp.concatenate([jnp.zeros((3, 3), dtype), W], axis=1)
-        S = S.at[k : k + 7].set(jnp.concatenate([lin, ang], axis=0).T)
-    return S, E
+        Rb = jnp.stack([jnp.stack([x[b] for x in row]) for row in R])
+        pb = jnp.stack([x[b] for x in p])
+        W = Rb @ E  # (3, 4): ω = W quaṫ
+        block = jnp.concatenate([jnp.concatenate([jnp.asarray(lay.Ro[b], dtype), _skew(pb) @ W], axis=1),
+                                 jnp.concatenate([jnp.zeros((3, 3), dtype), W], axis=1)])  # fmt: skip
+        S = [x.at[k : k + 7].set(block[r]) for r, x in enumerate(S)]
+    return tuple(S), E
+
+
+def _sym_rows(I6) -> tuple:
+    """Rows of a symmetric 3×3 from its entries ``(I_xx, I_xy, I_yy, I_xz, I_yz, I_zz)``."""
+    xx, xy, yy, xz, yz, zz = I6
+    return ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))
 
 
 def _shifted(m, h, I, R, p):
-    """A rigid body's ``(m, h', I')`` moved by ``(R, p)``: ``h' = m p + R h`` and ``I' = R I Rᵀ − m [p]×² −
-    [p]×[R h]× − [R h]×[p]×`` (parallel axes), ``I`` about the origin of the frame it is given in."""
-    hR = _mv(R, h)
-    P, H = _skew(p), _skew(hR)
-    I_new = _mm(_mm(R, I), jnp.swapaxes(R, -1, -2)) - m[..., None, None] * _mm(P, P) - _mm(P, H) - _mm(H, P)
-    return m, m[..., None] * p + hR, I_new
+    """A rigid body's ``(m, h', I')`` moved by ``(R, p)`` (entries): ``h' = m p + R h`` and
+    ``I' = R I Rᵀ + m (|p|² 1 − p pᵀ) + 2 (p·Rh) 1 − (Rh) pᵀ − p (Rh)ᵀ`` (parallel axes, ``I`` about the origin of
+    the frame it is given in; ``[a]×[b]× = b aᵀ − (a·b) 1``)."""
+    hR = matvec(R, h)
+    RIRt = _mmul(_mmul(R, I), tuple(zip(*R)))
+    pp, ph = vdot(p, p), vdot(p, hR)
+    I_new = tuple(tuple(RIRt[i][j] + m * (smul(float(i == j), pp) - p[i] * p[j]) + smul(float(i == j), 2.0 * ph)
+                        - hR[i] * p[j] - p[i] * hR[j] for j in range(3)) for i in range(3))  # fmt: skip
+    return m, vadd(vscale(m, p), hR), I_new
 
 
 def _link_parameters(lay: Layout, theta, dtype):
-    """Each loop link's ``(m, h, I)`` in its own frame: the standard parameters of the bodies rigidly attached to
-    it, moved there and added. ``theta`` is not batched over states, so this costs nothing per state."""
+    """Each loop link's ``(m, h, I)`` in its own frame (entries over the links): the standard parameters of the
+    bodies rigidly attached to it, moved there and added. ``theta`` is not batched over states, so this costs
+    nothing per state."""
     N = len(lay.parents)
     th = jnp.stack([jnp.asarray(x, dtype) for x in theta])
-    I = jnp.stack([jnp.stack([th[:, 4], th[:, 5], th[:, 7]], -1), jnp.stack([th[:, 5], th[:, 6], th[:, 8]], -1),
-                   jnp.stack([th[:, 7], th[:, 8], th[:, 9]], -1)], -2)  # fmt: skip
-    m, h, I = _shifted(th[:, 0], th[:, 1:4], I, jnp.asarray(lay.Rb, dtype), jnp.asarray(lay.pb, dtype))
+    I = _sym_rows(tuple(th[:, j] for j in (4, 5, 6, 7, 8, 9)))
+    m, h, I = _shifted(th[:, 0], tuple(th[:, j] for j in (1, 2, 3)), I, _rows(lay.Rb), _entries(lay.pb))
     onto = np.zeros((N, len(lay.link_of_body)))
     moving = lay.link_of_body >= 0
     onto[lay.link_of_body[moving], np.flatnonzero(moving)] = 1.0
-    onto = jnp.asarray(onto, dtype)
-    return onto @ m, onto @ h, jnp.einsum("nb,bij->nij", onto, I)
+    flat = jnp.stack([m, *h, *(I[i][j] for i, j in _UPPER)]) @ jnp.asarray(onto.T, dtype)
+    return flat[0], tuple(flat[1:4]), _sym_rows(flat[4:])
+
+
+_UPPER = ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
 
 
 def _world_parameters(lay: Layout, theta, R, p):
     """Each loop link's ``(m, h, I_O)`` in world axes about the world origin (module docstring)."""
-    m, h, I = _link_parameters(lay, theta, p.dtype)
+    m, h, I = _link_parameters(lay, theta, p[0].dtype)
     return _shifted(m, h, I, R, p)
 
 
 def _apply_inertia(m, h, I, V):
-    """``I V`` for a spatial inertia ``(m, h, I_O)`` and a motion ``V = (v; ω)``: ``(m v − h × ω, h × v + I_O ω)``."""
-    v, w = V[..., :3], V[..., 3:]
-    return jnp.concatenate([m[..., None] * v - _cross(h, w), _cross(h, v) + _mv(I, w)], -1)
+    """``I V`` for a spatial inertia ``(m, h, I_O)`` and a motion ``V = (v; ω)`` (six entries):
+    ``(m v − h × ω, h × v + I_O ω)``."""
+    v, w = V[:3], V[3:]
+    return (*vadd(vscale(m, v), vcross(w, h)), *vadd(vcross(h, v), matvec(I, w)))
 
 
 def _cross_motion(V, X):
     """``V × X`` for motion vectors (linear; angular): ``(ω × x_v + v × x_ω, ω × x_ω)``."""
-    v, w = V[..., :3], V[..., 3:]
-    return jnp.concatenate([_cross(w, X[..., :3]) + _cross(v, X[..., 3:]), _cross(w, X[..., 3:])], -1)
+    v, w = V[:3], V[3:]
+    return (*vadd(vcross(w, X[:3]), vcross(v, X[3:])), *vcross(w, X[3:]))
 
 
 def _cross_force(V, F):
     """``V ×* F`` for a force (linear; moment): ``(ω × f, ω × n + v × f)``."""
-    v, w = V[..., :3], V[..., 3:]
-    return jnp.concatenate([_cross(w, F[..., :3]), _cross(w, F[..., 3:]) + _cross(v, F[..., :3])], -1)
+    v, w = V[:3], V[3:]
+    return (*vcross(w, F[:3]), *vadd(vcross(w, F[3:]), vcross(v, F[:3])))
+
+
+def _times(A: np.ndarray, X: tuple) -> tuple:
+    """``A x`` for each entry array ``x`` of ``X``, with ``A`` a constant matrix: one product of stacked rows."""
+    out = jnp.stack(X) @ jnp.asarray(A.T, X[0].dtype)
+    return tuple(out[r] for r in range(len(X)))
 
 
 def _free_bias(lay: Layout, R, p, E, q, qdot):
@@ -302,10 +353,12 @@ def _free_bias(lay: Layout, R, p, E, q, qdot):
     ``−ω̇ × p − ω × ṗ`` with ``ṗ = R_o ṙ``."""
     b, k = lay.free_link, lay.free_start
     quat, rate = q[k + 3 : k + 7], qdot[k + 3 : k + 7]
-    w = R[b] @ (E @ rate)
+    Rb = jnp.stack([jnp.stack([x[b] for x in row]) for row in R])
+    pb = jnp.stack([x[b] for x in p])
+    w = Rb @ (E @ rate)
     wdot = -2.0 * jnp.dot(quat, rate) / jnp.dot(quat, quat) * w
     pdot = jnp.asarray(lay.Ro[b], q.dtype) @ qdot[k : k + 3]
-    return jnp.concatenate([-jnp.cross(wdot, p[b]) - jnp.cross(w, pdot), wdot])
+    return jnp.concatenate([-jnp.cross(wdot, pb) - jnp.cross(w, pdot), wdot])
 
 
 def _regularizer(lay: Layout, theta, tree):
@@ -315,23 +368,30 @@ def _regularizer(lay: Layout, theta, tree):
     return (4.0 / 3.0) * (th[4] + th[6] + th[9])
 
 
+def _velocities(lay: Layout, S, qdot):
+    """``U_c = S_c q̇_c`` and the link velocities ``V_i = Σ_{ℓ(c) ⪯ i} U_c``."""
+    U = tuple(x * qdot for x in S)
+    return U, _times(lay.ancestry, U)
+
+
 def _forces(lay: Layout, gravity, q, qdot, qddot, R, p, S, E, world):
     """``τ = S_c · Σ_{i ⪰ ℓ(c)} F_i``: RNEA's joint forces at ``(q, q̇, q̈)`` with gravity (``qddot=None``: zero)."""
-    dtype = q.dtype
-    A = jnp.asarray(lay.ancestry, dtype)
-    U = S * qdot[:, None]  # S_c q̇_c
-    V = A @ U  # (N, 6) link velocities
-    bias = _cross_motion(V[lay.link_of], U) * jnp.asarray(lay.one_dof, dtype)[:, None]
+    U, V = _velocities(lay, S, qdot)
+    Vl = tuple(_pick(x, lay.link_of) for x in V)
+    bias = tuple(x * lay.one_dof for x in _cross_motion(Vl, U))
     if qddot is not None:
-        bias = bias + S * qddot[:, None]
-    acc = A @ bias
-    acc = acc.at[:, :3].add(-jnp.asarray(gravity, dtype))
+        bias = tuple(x + s * qddot for x, s in zip(bias, S))
+    acc = list(_times(lay.ancestry, bias))
+    g = jnp.asarray(gravity, q.dtype)
+    acc[:3] = [a - g[i] for i, a in enumerate(acc[:3])]
     if lay.free_link >= 0:
-        below = jnp.asarray(lay.ancestry[:, lay.free_start], dtype)
-        acc = acc + below[:, None] * _free_bias(lay, R, p, E, q, qdot)
+        below = lay.ancestry[:, lay.free_start]
+        cJ = _free_bias(lay, R, p, E, q, qdot)
+        acc = [a + below * cJ[r] for r, a in enumerate(acc)]
     m, h, I = world
-    F = _apply_inertia(m, h, I, acc) + _cross_force(V, _apply_inertia(m, h, I, V))
-    return jnp.sum(S * (A.T @ F), axis=1)
+    F = tuple(x + y for x, y in zip(_apply_inertia(m, h, I, acc), _cross_force(V, _apply_inertia(m, h, I, V))))
+    sub = _times(lay.ancestry.T, F)
+    return sum(s * x for s, x in zip(S, sub))
 
 
 def _prepare(lay: Layout, theta, q):
@@ -341,13 +401,12 @@ def _prepare(lay: Layout, theta, q):
 
 
 def _mass(lay: Layout, theta, tree, q, S, world):
-    dtype = q.dtype
-    At = jnp.asarray(lay.ancestry.T, dtype)
     m, h, I = world
     # the composite inertia of each coordinate's subtree (world-axis inertias add), applied to its own S
-    Fm = _apply_inertia(At @ m, At @ h, jnp.einsum("cn,nij->cij", At, I), S)
-    G = jnp.sum(S[:, None, :] * Fm[None, :, :], axis=-1)  # G[c, d] = S_c · I^C_d S_d
-    rel = jnp.asarray(lay.related, bool)
+    C = _times(lay.ancestry.T, (m, *h, *(I[i][j] for i, j in _UPPER)))
+    Fm = _apply_inertia(C[0], C[1:4], _sym_rows(C[4:]), S)
+    G = sum(s[:, None] * f[None, :] for s, f in zip(S, Fm))  # G[c, d] = S_c · I^C_d S_d
+    rel = lay.related.astype(bool)
     M = jnp.where(rel, G, jnp.where(rel.T, G.T, 0.0))
     if lay.free_link >= 0:
         k = lay.free_start + 3
@@ -408,25 +467,25 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
     R, p = _kinematics(lay, q)
     S, _ = _subspaces(lay, R, p, q)
     m, h, I = _world_parameters(lay, theta, R, p)
-    A = jnp.asarray(lay.ancestry, dtype)
-    U = S * qdot[:, None]
-    V = A @ U  # link velocities, (N, 6)
+    U, V = _velocities(lay, S, qdot)
     N = len(lay.parents)
     k = lay.coord  # the coordinate of each loop link (the root's is masked)
-    S_l, qd_l, tau_l = S[k], qdot[k], tau[k]
-    c = _cross_motion(V, S_l * qd_l[:, None])  # c_i = V_i × S_i q̇_i
-    IA = _spatial_inertia(m, h, I)
-    pA = _cross_force(V, _apply_inertia(m, h, I, V))
+    S_l = tuple(x[k] for x in S)
+    c = jnp.stack(_cross_motion(V, tuple(x * qdot[k] for x in S_l)), -1)  # c_i = V_i × S_i q̇_i, (N, 6)
+    IA = _spatial_inertia(m, jnp.stack(h, -1), jnp.stack([jnp.stack(row, -1) for row in I], -2))
+    pA = jnp.stack(_cross_force(V, _apply_inertia(m, h, I, V)), -1)
+    S_l, tau_l = jnp.stack(S_l, -1), tau[k]
 
     def back(carry, x):
         IA, pA = carry
         i, parent, s, c_i, tau_i = x
-        Ui = IA[i] @ s
+        IAi, pAi = _row(IA, i), _row(pA, i)
+        Ui = IAi @ s
         Di = s @ Ui
-        ui = tau_i - s @ pA[i]
-        Ia = IA[i] - jnp.outer(Ui, Ui) / Di
-        pa = pA[i] + Ia @ c_i + Ui * (ui / Di)
-        return (IA.at[parent].add(Ia), pA.at[parent].add(pa)), (Ui, Di, ui)
+        ui = tau_i - s @ pAi
+        Ia = IAi - jnp.outer(Ui, Ui) / Di
+        pa = pAi + Ia @ c_i + Ui * (ui / Di)
+        return (_add_row(IA, parent, Ia), _add_row(pA, parent, pa)), (Ui, Di, ui)
 
     idx = np.arange(N - 1, 0, -1, dtype=np.int32)
     xs = (idx, lay.parents[idx], S_l[idx], c[idx], tau_l[idx])
@@ -435,9 +494,9 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
 
     def forth(acc, x):
         i, parent, s, c_i, Ui, Di, ui = x
-        a = acc[parent] + c_i
+        a = _row(acc, parent) + c_i
         qdd = (ui - Ui @ a) / Di
-        return acc.at[i].set(a + s * qdd), qdd
+        return _set_row(acc, i, a + s * qdd), qdd
 
     a0 = jnp.zeros((N, 6), dtype).at[0, :3].set(-jnp.asarray(gravity, dtype))
     fwd = np.arange(1, N, dtype=np.int32)
