@@ -148,7 +148,7 @@ def test_billion_laughs_and_external_entities_are_refused_before_parsing(tmp_pat
         ("<robot><link name='a'>", "malformed XML"),
         ("<model/>", "expected <robot>"),
         (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="arm"/><mimic joint="k"/></joint>'),
-         "<joint name='j'> <mimic>"),
+         "joint 'j' mimics 'k'"),
         (_urdf('<joint name="j" type="planar"><parent link="base"/><child link="arm"/></joint>'), "'planar'"),
         (_urdf('<joint name="j" type="screw"><parent link="base"/><child link="arm"/></joint>'), "unknown type"),
         (_urdf('<joint name="j" type="revolute"><parent link="base"/><child link="hand"/></joint>'), "'hand'"),

@@ -11,6 +11,8 @@ import pytest
 
 import jaxlagrange as jl
 
+pytestmark = pytest.mark.filterwarnings("ignore::jaxlagrange.multibody.PhysicalInertiaWarning")
+
 pin = pytest.importorskip("pinocchio")
 try:
     _DIST = metadata.distribution("example-robot-data")
@@ -20,13 +22,14 @@ except metadata.PackageNotFoundError:
 
 
 def test_coordinates_follow_pinocchios_depth_first_order_on_every_urdf():
-    # coords are the moving joints in Pinocchio's order (children by joint name), or a clear refusal (mimic joints)
+    # coords are the moving joints in Pinocchio's order (children by joint name), mimic joints read as their own
+    # coordinates as Pinocchio reads them by default, or a clear refusal (a file without links)
     checked = 0
     for path in sorted(ROBOTS.glob("*/urdf/*.urdf")):
         try:
-            robot = jl.multibody.from_urdf(path)
+            robot = jl.multibody.from_urdf(path, mimic="independent")
         except ValueError as e:
-            assert "mimic" in str(e) or "no <link>" in str(e), (path, e)
+            assert "no <link>" in str(e), (path, e)
             continue
         model = pin.buildModelFromUrdf(str(path))
         assert robot.coords == tuple(model.names)[1:], path

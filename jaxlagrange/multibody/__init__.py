@@ -19,7 +19,9 @@ from ._mjcf import from_mjcf as from_mjcf
 from ._mjcf import state_from_mujoco as state_from_mujoco
 from ._mjcf import state_to_mujoco as state_to_mujoco
 from ._model import Joint as Joint
+from ._model import Limits as Limits
 from ._model import Link as Link
+from ._model import PhysicalInertiaWarning as PhysicalInertiaWarning
 from ._model import Robot as Robot
 from ._model import assemble as assemble
 from ._model import inertial_parameters as inertial_parameters

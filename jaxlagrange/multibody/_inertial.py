@@ -20,6 +20,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._model import Robot, _inertia_matrix
 
@@ -50,6 +51,7 @@ def regressor(robot: Robot) -> Callable:
 
     def Y(q, qdot, qddot, t=0.0):
         q, qdot, qddot = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(qddot)
+        check_state_shapes("regressor", robot, q=q, qdot=qdot, qddot=qddot)
 
         def phi(q_, v_):
             return tree.feature_vector(gravity, q_, v_)
@@ -59,6 +61,20 @@ def regressor(robot: Robot) -> Callable:
         return (dP - dphi_dq).T
 
     return Y
+
+
+def check_state_shapes(caller: str, robot: Robot, **arrays) -> None:
+    """A ``ValueError`` naming the argument whose last axis is not the robot's ``n`` coordinates."""
+    n = len(robot.coords)
+    for name, x in arrays.items():
+        if np.ndim(x) < 1 or np.shape(x)[-1] != n:
+            raise ValueError(f"{caller}: {name} must have shape (..., {n}) (one entry per coordinate, in coords "
+                             f"order), got {np.shape(x)}")  # fmt: skip
+
+
+def _check10(name: str, x) -> None:
+    if np.shape(x) != (10,):
+        raise ValueError(f"{name}: expected the 10 parameters of one body, shape (10,), got {np.shape(x)}")
 
 
 def _pseudo_inertia(theta):
@@ -71,6 +87,7 @@ def _pseudo_inertia(theta):
 def log_cholesky_to_inertial(phi) -> jax.Array:
     """The standard parameters ``θ (10,)`` of the log-Cholesky parameters ``φ (10,)`` (module docstring): always a
     physically consistent body (``J ≻ 0``: positive mass, inertia satisfying the triangle inequalities)."""
+    _check10("log_cholesky_to_inertial", phi)
     phi = jnp.asarray(phi)
     a, d1, d2, d3, s12, s23, s13, t1, t2, t3 = (phi[k] for k in range(10))
     z = jnp.zeros_like(a)
@@ -94,6 +111,7 @@ def inertial_to_log_cholesky(theta) -> jax.Array:
     ``U`` is the upper-triangular factor of ``J = U Uᵀ``: with the exchange matrix ``P``, ``P J P = L Lᵀ`` (the
     ordinary Cholesky factor) and ``U = P L P``. Raises ``ValueError`` for a concrete ``θ`` that is not physical.
     """
+    _check10("inertial_to_log_cholesky", theta)
     theta = jnp.asarray(theta)
     J = _pseudo_inertia(theta)
     if not isinstance(theta, jax.core.Tracer) and not bool(jnp.all(jnp.linalg.eigvalsh(J) > 0)):

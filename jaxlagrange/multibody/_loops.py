@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._model import Robot, Tree, TreeConstraints
+from ._model import Robot, Tree, TreeConstraints, _short
 
 
 @jax.tree_util.register_dataclass
@@ -51,7 +51,7 @@ def close_loop(robot: Robot, link_a: str, link_b: str, *, point_a=(0.0, 0.0, 0.0
     tree = robot.tree
     for name in (link_a, link_b):
         if name not in tree.links:
-            raise ValueError(f"close_loop: no link named {name!r}; the links are {list(tree.links)}")
+            raise ValueError(f"close_loop: no link named {_short(name)}; the links are {_short(list(tree.links))}")
     if link_a == link_b:
         raise ValueError("close_loop: link_a and link_b must differ")
     D = np.eye(3) if directions is None else np.asarray(directions, dtype=float)
@@ -62,10 +62,10 @@ def close_loop(robot: Robot, link_a: str, link_b: str, *, point_a=(0.0, 0.0, 0.0
     if np.linalg.matrix_rank(D) < D.shape[0]:
         raise ValueError("close_loop: the directions must be linearly independent")
     ra, rb = (np.asarray(p, dtype=float) for p in (point_a, point_b))
-    if ra.shape != (3,) or rb.shape != (3,):
-        raise ValueError("close_loop: point_a and point_b must have 3 entries")
+    if ra.shape != (3,) or rb.shape != (3,) or not (np.all(np.isfinite(ra)) and np.all(np.isfinite(rb))):
+        raise ValueError("close_loop: point_a and point_b must be 3 finite numbers each")
     loop = LoopClosure(tree.links.index(link_a), tree.links.index(link_b), tuple(ra), tuple(rb),
                        tuple(map(tuple, D)))  # fmt: skip
     old = robot.constraints
     loops = (old.loops if isinstance(old, TreeConstraints) else ()) + (loop,)
-    return robot.replace(constraints=TreeConstraints(tree, loops))
+    return robot.replace(constraints=TreeConstraints(tree, loops, coupling=robot.coupling))

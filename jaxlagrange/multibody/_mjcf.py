@@ -30,7 +30,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._model import Joint, Link, Robot, _quaternion_entries, assemble
+from ._model import Joint, Link, Robot, _quaternion_entries, _short, assemble, check_flag
+from ._spatial import matrix_rpy as _rpy
 
 _INSTALL = 'from_mjcf needs MuJoCo: pip install "jaxlagrange[robots]" (or pip install mujoco)'
 
@@ -62,12 +63,21 @@ def _compile(mujoco, source):
     """The compiled ``MjModel`` of a path, MJCF text or an ``MjModel``; MuJoCo's errors become ``ValueError``."""
     if isinstance(source, mujoco.MjModel):
         return source, "<MjModel>"
-    if isinstance(source, bytes):
-        source = source.decode("utf-8")
-    if isinstance(source, os.PathLike) or (isinstance(source, str) and "<" not in source):
+    if isinstance(source, (bytes, bytearray)):
+        try:
+            source = bytes(source).decode("utf-8")
+        except UnicodeDecodeError:
+            raise ValueError("from_mjcf: bytes given must be UTF-8 MJCF text (or pass a path)") from None
+        if not source.lstrip().startswith("<"):
+            raise ValueError("from_mjcf: the bytes given are not MJCF text (they do not start with '<')")
+    if isinstance(source, str) and not source.strip():
+        raise ValueError("from_mjcf: the document is empty (pass a path, the MJCF text or a mujoco.MjModel)")
+    # a path when such a file exists or when the text does not start with "<" (a path may contain "<")
+    if isinstance(source, os.PathLike) or (isinstance(source, str) and (os.path.isfile(source)
+                                                                        or not source.lstrip().startswith("<"))):
         path = os.fspath(source)
         if not os.path.isfile(path):
-            raise ValueError(f"from_mjcf: no such file {path!r} (pass a path, the MJCF text or a mujoco.MjModel)")
+            raise ValueError(f"from_mjcf: no such file {_short(path)} (pass a path, the MJCF text or a mujoco.MjModel)")
         where, load = path, mujoco.MjModel.from_xml_path
     elif isinstance(source, str):
         where, load, path = "<string>", mujoco.MjModel.from_xml_string, source
@@ -129,8 +139,17 @@ def _refuse_unsupported(mujoco, m, where: str, jnames: list[str]) -> None:
         acting = [a for a in attrs if _any(m, f"tendon_{a}", i)]
         if acting:
             fail(f"<tendon> {_name(m, 'tendon', i) or i!r}: {', '.join(acting)} (a force along the tendon)")
-    if m.neq:
-        fail(f"<equality> ({m.neq} equality constraint{'s' * (m.neq > 1)}, first {_name(m, 'eq', 0)!r})")
+    # an inactive equality (active="false") does not act on the dynamics; an active one is solved by MuJoCo's soft
+    # constraint solver, which the Lagrangian does not model (a URDF <mimic> gives an exact coupling instead)
+    active = [e for e in range(m.neq) if bool(np.asarray(m.eq_active0)[e])]
+    if active:
+        fail(f"<equality> ({len(active)} active equality constraint{'s' * (len(active) > 1)}, first "
+             f"{_name(m, 'eq', active[0]) or active[0]!r}: MuJoCo's soft constraint solver; for a coupled joint use "
+             "a URDF <mimic>)")  # fmt: skip
+    for j in range(m.njnt):
+        d, nv = int(m.jnt_dofadr[j]), {0: 6, 1: 3}.get(int(m.jnt_type[j]), 1)
+        if np.any(np.asarray(m.dof_armature[d : d + nv]) < 0):
+            fail(f"joint {jnames[j]!r}: a negative armature (a rotor inertia is non-negative)")
     if m.nflex:
         fail("<flex> (a deformable body)")
     if m.nplugin:
@@ -185,19 +204,6 @@ def _quat_matrix(mujoco, quat) -> np.ndarray:
     R = np.zeros(9)
     mujoco.mju_quat2Mat(R, np.asarray(quat, dtype=float))
     return R.reshape(3, 3)
-
-
-def _rpy(R: np.ndarray) -> tuple[float, float, float]:
-    """URDF's ``(roll, pitch, yaw)`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, exact to rounding at every pitch.
-
-    Why not the textbook ``atan2`` triple: near pitch ±π/2 it loses roll and yaw to cancellation. Here yaw is taken
-    first (any value works at gimbal lock), then ``Rz(yaw)ᵀ R = Ry(pitch) Rx(roll)`` gives pitch and roll from
-    entries that stay of order one."""
-    yaw = float(np.arctan2(R[1, 0], R[0, 0]))  # atan2(0, 0) = 0 at exact gimbal lock
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    roll = float(np.arctan2(sy * R[0, 2] - cy * R[1, 2], cy * R[1, 1] - sy * R[0, 1]))
-    pitch = float(np.arctan2(-R[2, 0], cy * R[0, 0] + sy * R[1, 0]))
-    return roll, pitch, yaw
 
 
 def _axis_rotation(mujoco, axis: np.ndarray, angle: float) -> np.ndarray:
@@ -261,9 +267,11 @@ def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
     acts at zero control (a position or velocity servo's bias, activation dynamics) is refused, unless
     ``ignore_actuators=True``: the Robot is then MuJoCo's model with ``<flag actuation="disable">``.
     Refused with a ``ValueError`` naming the element: ball joints, ``frictionloss``, polynomial damping or
-    stiffness, damping/armature/stiffness on a free joint, tendons with stiffness, damping, friction or armature
-    (others only transmit actuators), equality constraints, flex bodies, plugins, fluid forces and ``gravcomp``.
+    stiffness, damping/armature/stiffness on a free joint, negative armature, tendons with stiffness, damping,
+    friction or armature (others only transmit actuators), active equality constraints (inactive ones are read as
+    absent), flex bodies, plugins, fluid forces and ``gravcomp``.
     """
+    ignore_actuators = check_flag(ignore_actuators, "from_mjcf: ignore_actuators")
     mujoco = _import_mujoco()
     m, where = _compile(mujoco, source)
     link_names, joint_names = set(), set()  # assemble's two namespaces: the links (bodies) and the joints

@@ -33,8 +33,9 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import warnings
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -50,6 +51,7 @@ from ._spatial import (
     constant_matrix,
     constant_vector,
     matmul,
+    matrix_rpy,
     quaternion_matrix,
     rmatvec,
     rpy_matrix,
@@ -62,6 +64,12 @@ from ._spatial import (
     vscale,
 )
 
+
+class PhysicalInertiaWarning(UserWarning):
+    """A link's inertia that no rigid body has: a negative principal moment, or moments that violate the triangle
+    inequality ``I₃ ≤ I₁ + I₂``. Loaded all the same (published robot files have them)."""
+
+
 KINDS = ("revolute", "continuous", "prismatic", "fixed", "free")
 _NQ = {"revolute": 1, "continuous": 1, "prismatic": 1, "fixed": 0, "free": 7}
 
@@ -70,13 +78,19 @@ def inertial_parameters(mass, com=(0.0, 0.0, 0.0), inertia=((0.0, 0.0, 0.0),) * 
     """The 10 standard parameters ``[m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz]`` of a body of ``mass``, centre
     of mass ``com`` and 3×3 ``inertia`` about the centre of mass (link frame); ``I`` is taken about the link origin,
     ``I = I_c + m (cᵀc 1 − c cᵀ)`` (parallel axes)."""
-    m = jnp.asarray(mass, dtype=jnp.result_type(float))
-    c = jnp.asarray(com, dtype=m.dtype)
-    Ic = jnp.asarray(inertia, dtype=m.dtype)
+    dtype = jnp.result_type(float)
+    # NumPy for concrete values (one device transfer per link rather than a dozen eager operations: a robot of
+    # thousands of links builds in a blink), jnp for traced ones (a jl.fit model)
+    xp = np if _is_concrete(mass, com, inertia) else jnp
+    m = xp.asarray(mass, dtype=dtype)
+    c = xp.asarray(com, dtype=dtype)
+    Ic = xp.asarray(inertia, dtype=dtype)
     if c.shape != (3,) or Ic.shape != (3, 3):
         raise ValueError(f"com must have shape (3,) and inertia (3, 3), got {c.shape} and {Ic.shape}")
-    I = Ic + m * (jnp.dot(c, c) * jnp.eye(3) - jnp.outer(c, c))
-    return jnp.concatenate([m[None], m * c, jnp.stack([I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])])
+    with np.errstate(over="ignore", invalid="ignore"):  # an overflow is refused by assemble, naming the link
+        I = Ic + m * (xp.dot(c, c) * xp.eye(3) - xp.outer(c, c))
+        out = xp.concatenate([m[None], m * c, xp.stack([I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])])
+    return jnp.asarray(out, dtype=dtype)
 
 
 def _inertia_matrix(th):
@@ -102,7 +116,8 @@ class Joint:
     """A joint of ``kind`` (``"revolute"``, ``"continuous"``, ``"prismatic"``, ``"fixed"``, ``"free"``) moving
     ``child`` against ``parent``: origin ``xyz``/``rpy`` in the parent frame (URDF's ``<origin>``), unit ``axis``
     in the joint frame, viscous ``damping`` (the force ``−d q̇``), and the limits ``lower``/``upper``/``effort``/
-    ``velocity`` (kept for reference: the dynamics do not enforce them)."""
+    ``velocity`` (kept for reference: the dynamics do not enforce them). A joint with ``mimic`` (a leader joint's
+    name) follows it, ``q = multiplier · q_leader + offset`` (URDF's ``<mimic>``; see ``assemble``)."""
 
     name: str
     kind: str
@@ -116,6 +131,9 @@ class Joint:
     upper: float | None = None
     effort: float | None = None
     velocity: float | None = None
+    mimic: str | None = None
+    multiplier: float = 1.0
+    offset: float = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -333,6 +351,87 @@ class Model:
         return [(jnp.asarray(R, q.dtype), jnp.asarray(p, q.dtype)) for R, p in self.tree.frames(q)]
 
 
+@dataclasses.dataclass(frozen=True)
+class Coupling:
+    """A static linear map from the coordinates ``q (n,)`` to the tree's ``q_full = G q + b (n_full,)``: the mimic
+    joints' ``q_m = multiplier · q_l + offset`` (``G`` a 0/1/multiplier matrix, ``b`` the offsets). ``coords``
+    names the ``n`` coordinates. Hashable: it is part of the compiled program."""
+
+    G: tuple
+    b: tuple
+    coords: tuple
+
+    def full(self, q):
+        """``G q + b``; for velocities and accelerations (no offset) use ``rate``."""
+        return self.rate(q) + np.asarray(self.b, dtype=float).astype(jnp.result_type(q))
+
+    def rate(self, qdot):
+        """``G q̇``."""
+        qdot = jnp.asarray(qdot)
+        return qdot @ np.asarray(self.G, dtype=float).T.astype(qdot.dtype)
+
+    def reduce(self, tau):
+        """``Gᵀ τ``: a generalized force on ``q_full`` as one on ``q`` (virtual work), along the last axis."""
+        tau = jnp.asarray(tau)
+        return tau @ np.asarray(self.G, dtype=float).astype(tau.dtype)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Coupled:
+    """The Lagrangian of a tree whose coordinates are coupled linearly (mimic joints):
+    ``L(q, q̇, t) = L_full(G q + b, G q̇, t)`` with ``L_full`` the ``Model`` and ``(G, b)`` the ``Coupling``.
+
+    The Euler–Lagrange equations are covariant under that point transform, so any backend's terms of ``L_full``
+    give the reduced ones, ``M = Gᵀ M_full G`` and ``f = Gᵀ f_full`` (evaluated at ``(G q + b, G q̇)``): this is the
+    one place where the coupling meets the dynamics, whichever backend serves ``Model.euler_lagrange_terms``.
+    """
+
+    model: Model
+    coupling: Coupling = dataclasses.field(metadata={"static": True})
+
+    def __call__(self, q, qdot, t):
+        return self.model(self.coupling.full(q), self.coupling.rate(qdot), t)
+
+    @property
+    def tree(self) -> Tree:
+        return self.model.tree
+
+    @property
+    def inertials(self) -> dict:
+        return self.model.inertials
+
+    @property
+    def gravity(self):
+        return self.model.gravity
+
+    @property
+    def euler_lagrange_terms(self) -> Callable | None:
+        """``(q, q̇, t) -> (Gᵀ M_full G, Gᵀ f_full)`` from the model's terms; ``None`` where the model has none."""
+        if self.model.euler_lagrange_terms is None:
+            return None
+        return self._coupled_terms
+
+    def _coupled_terms(self, q, qdot, t):
+        c = self.coupling
+        M, f = self.model.euler_lagrange_terms(c.full(q), c.rate(qdot), t)
+        return c.reduce(c.reduce(M).T), c.reduce(f)
+
+    def frames(self, q) -> list:
+        return self.model.frames(self.coupling.full(q))
+
+
+class Limits(NamedTuple):
+    """A robot's joint limits, ``(n,)`` NumPy arrays in ``coords`` order: ``lower``/``upper`` positions (``∓inf``
+    where absent, and for continuous and free joints), ``velocity`` and ``effort`` (``inf`` where absent). Data for
+    a planner or a controller: the dynamics do not enforce them."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class JointForces:
@@ -372,8 +471,10 @@ class TreeConstraints:
 
     tree: Tree = dataclasses.field(metadata={"static": True})
     loops: tuple = ()
+    coupling: Coupling | None = dataclasses.field(default=None, metadata={"static": True})
 
     def __call__(self, q, t):
+        q = q if self.coupling is None else self.coupling.full(q)
         parts = [jnp.atleast_1d(jnp.dot(q[k : k + 4], q[k : k + 4]) - 1.0) for k in self.tree.quaternions()]
         parts += [loop(self.tree, q, t) for loop in self.loops]
         return jnp.concatenate(parts)
@@ -385,28 +486,56 @@ class LinkOrigins:
     """``positions(q, t) -> (links, 3)``: every link frame's origin in the world, for drawing."""
 
     tree: Tree = dataclasses.field(metadata={"static": True})
+    coupling: Coupling | None = dataclasses.field(default=None, metadata={"static": True})
 
     def __call__(self, q, t):
+        q = q if self.coupling is None else self.coupling.full(q)
         return jnp.stack([jnp.broadcast_to(jnp.asarray(p, q.dtype), (3,)) for _, p in self.tree.frames(q)])
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Robot(System):
-    """A ``jl.System`` built from rigid bodies and joints; its Lagrangian is a ``Model``.
+    """A ``jl.System`` built from rigid bodies and joints; its Lagrangian is a ``Model`` (or a ``Coupled`` model,
+    for mimic joints).
 
     ``coords`` name the coordinates (one per moving joint; ``name.x … name.qw`` for a free joint), ``positions``
     draws the link origins. ``inertials`` are the per-link standard parameters (data), ``with_inertials`` swaps
-    them without recompiling, ``with_inputs`` adds joint torques/forces ``τ(q, q̇, t)``.
+    them without recompiling, ``with_inputs`` adds joint torques/forces ``τ(q, q̇, t)``, ``limits`` are the joints'
+    limits (data only).
     """
+
+    joint_limits: Limits | None = dataclasses.field(default=None, metadata={"static": True})
 
     @property
     def model(self) -> Model:
-        return self.lagrangian
+        """The tree's ``Model`` (for mimic joints, the full model behind the coupling)."""
+        L = self.lagrangian
+        return L.model if isinstance(L, Coupled) else L
 
     @property
     def tree(self) -> Tree:
         return self.lagrangian.tree
+
+    @property
+    def coupling(self) -> Coupling | None:
+        """The mimic joints' ``Coupling`` ``q_full = G q + b``, or ``None``."""
+        L = self.lagrangian
+        return L.coupling if isinstance(L, Coupled) else None
+
+    def full_coordinates(self, q):
+        """The tree's coordinates ``q_full (…, tree.n)`` of ``q`` (``G q + b`` for mimic joints, else ``q``)."""
+        c = self.coupling
+        return jnp.asarray(q) if c is None else c.full(q)
+
+    @property
+    def limits(self) -> Limits:
+        """``Limits`` (``.lower``, ``.upper``, ``.velocity``, ``.effort``), each ``(n,)`` in ``coords`` order, inf where
+        the file gives none."""
+        if self.joint_limits is None:
+            n = len(self.coords)
+            return Limits(np.full(n, -np.inf), np.full(n, np.inf), np.full(n, np.inf), np.full(n, np.inf))
+        return Limits(*(np.asarray(x, dtype=float) for x in self.joint_limits))
 
     @property
     def inertials(self) -> dict:
@@ -417,21 +546,34 @@ class Robot(System):
     def damping(self):
         return self.forces.damping
 
+    def _with_model(self, **changes) -> Robot:
+        """The same robot with the tree ``Model``'s fields changed (behind the coupling, if any)."""
+        model = dataclasses.replace(self.model, **changes)
+        L = self.lagrangian
+        return dataclasses.replace(self, lagrangian=dataclasses.replace(L, model=model) if isinstance(L, Coupled)
+                                   else model)  # fmt: skip
+
     def with_inertials(self, p) -> Robot:
         """The same robot with the inertial parameters ``p``: a dict like ``inertials`` (links left out keep their
-        values) or a flat ``(10·links,)`` vector in ``inertial_vector`` order. Only data change: no recompile."""
+        values, each a ``(10,)`` vector) or a flat ``(10·links,)`` vector in ``inertial_vector`` order. Only data
+        change: no recompile."""
         names = [self.tree.links[i] for i in self.tree.bodies]
         if isinstance(p, Mapping):
             unknown = sorted(set(p) - set(names))
             if unknown:
-                raise ValueError(f"with_inertials: no moving link named {unknown}; the links are {names}")
+                raise ValueError(f"with_inertials: no moving link named {_short(unknown)}; the links are "
+                                 f"{_short(names)}")  # fmt: skip
+            for k, v in p.items():
+                if np.shape(v) != (10,):
+                    raise ValueError(f"with_inertials: link {k!r} needs its 10 standard parameters, got shape "
+                                     f"{np.shape(v)}")  # fmt: skip
             new = {**self.lagrangian.inertials, **p}
         else:
-            if not isinstance(p, jax.core.Tracer) and np.shape(p) != (10 * len(names),):
+            if np.shape(p) != (10 * len(names),):
                 raise ValueError(f"with_inertials: a flat vector must have shape ({10 * len(names)},), "
                                  f"got {np.shape(p)}")
             new = {name: p[10 * j : 10 * j + 10] for j, name in enumerate(names)}
-        return dataclasses.replace(self, lagrangian=dataclasses.replace(self.lagrangian, inertials=new))
+        return self._with_model(inertials=new)
 
     def with_inputs(self, inputs: Callable | None) -> Robot:
         """The same robot with joint inputs ``τ(q, q̇, t) -> (n,)`` added to the damping forces."""
@@ -448,29 +590,203 @@ class Robot(System):
         return dataclasses.replace(self, forces=ActuatedJointForces(self.forces.damping, index))
 
     def with_damping(self, damping) -> Robot:
-        """The same robot with viscous joint damping ``d`` (a scalar or ``(n,)``): the forces ``−d ⊙ q̇``."""
-        d = jnp.broadcast_to(jnp.asarray(damping, dtype=jnp.result_type(float)), (self.tree.n,))
+        """The same robot with viscous joint damping ``d`` (a scalar or ``(n,)``, non-negative): the forces
+        ``−d ⊙ q̇``. A free joint is never damped: its seven coordinates get ``0`` whatever ``d`` holds there (a
+        free body's quaternion rates are not a joint's velocity; damp it explicitly with ``with_inputs``)."""
+        n = len(self.coords)
+        if _is_concrete(damping):
+            try:
+                d = np.asarray(damping, dtype=float)
+            except (TypeError, ValueError):
+                raise ValueError(f"with_damping: d must be a number or ({n},) numbers, got {_short(damping)}") from None
+            if d.shape not in ((), (n,)):
+                raise ValueError(f"with_damping: d must be a scalar or have shape ({n},) (one per coordinate), got "
+                                 f"shape {d.shape}")  # fmt: skip
+            if not np.all(np.isfinite(d)) or np.any(d < 0):
+                raise ValueError(f"with_damping: d must be finite and non-negative, got {_short(damping)}")
+        elif np.shape(damping) not in ((), (n,)):
+            raise ValueError(f"with_damping: d must be a scalar or have shape ({n},), got shape {np.shape(damping)}")
+        free_coords = {f"{j}.{c}" for j, kind in zip(self.tree.joints, self.tree.kinds) if kind == "free"
+                       for c in ("x", "y", "z", "qx", "qy", "qz", "qw")}  # fmt: skip
+        free = np.array([c in free_coords for c in self.coords])
+        d = jnp.broadcast_to(jnp.asarray(damping, dtype=jnp.result_type(float)), (n,))
+        d = jnp.where(free, 0.0, d) if free.any() else d
         return dataclasses.replace(self, forces=dataclasses.replace(self.forces, damping=d))
 
     def with_gravity(self, gravity) -> Robot:
-        return dataclasses.replace(self, lagrangian=dataclasses.replace(self.lagrangian, gravity=gravity))
+        """The same robot under ``gravity (3,)`` (data: no recompile)."""
+        check_gravity(gravity, "with_gravity: gravity")
+        return self._with_model(gravity=jnp.asarray(gravity, dtype=jnp.result_type(float)))
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, so that a refusal stays one short line whatever it echoes."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 5] + "…" + text[-4:]
+
+
+def _is_concrete(*values) -> bool:
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(values))
+
+
+def check_flag(value, name: str) -> bool:
+    """``value`` as a bool: ``True``/``False`` (NumPy's too) only, so that a string such as ``'no'`` is refused."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {_short(value)}")
+    return bool(value)
+
+
+def check_gravity(gravity, where: str = "gravity") -> None:
+    """A ``ValueError`` unless ``gravity`` is three finite numbers (concrete values only: a traced one passes)."""
+    if not _is_concrete(gravity):
+        return
+    try:
+        g = np.asarray(gravity, dtype=float)
+    except (TypeError, ValueError):
+        g = None
+    if isinstance(gravity, (str, bytes)) or g is None or g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ValueError(f"{where} must be 3 finite numbers (the acceleration of gravity, e.g. (0, 0, -9.81)), "
+                         f"got {_short(gravity)}")  # fmt: skip
 
 
 def _check_link(link: Link):
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((link.mass, link.com, link.inertia))):
+    if not _is_concrete(link.mass, link.com, link.inertia):
         return  # traced inertial data (a jl.fit model): value checks run on concrete values only
-    m = float(link.mass)
-    I = np.asarray(link.inertia, dtype=float)
-    c = np.asarray(link.com, dtype=float)
     where = f"link {link.name!r}"
+    try:
+        m = float(link.mass)
+        I = np.asarray(link.inertia, dtype=float)
+        c = np.asarray(link.com, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: mass, com and inertia must be numbers") from None
     if c.shape != (3,) or I.shape != (3, 3):
         raise ValueError(f"{where}: com must have 3 entries and inertia be 3×3")
     if not (np.isfinite(m) and np.all(np.isfinite(I)) and np.all(np.isfinite(c))):
         raise ValueError(f"{where}: mass, com and inertia must be finite")
     if m < 0:
         raise ValueError(f"{where}: mass must be non-negative, got {m}")
-    if not np.allclose(I, I.T, rtol=0, atol=1e-12 * max(1.0, np.abs(I).max())):
+    scale = max(1.0, np.abs(I).max()) if I.size else 1.0
+    if not np.allclose(I, I.T, rtol=0, atol=1e-12 * scale):
         raise ValueError(f"{where}: inertia must be symmetric")
+    # a body's inertia about its centre of mass has principal moments ≥ 0, each at most the sum of the other two
+    # (the triangle inequalities). Published robot files break both (example-robot-data's Romeo, Alex…) and
+    # Pinocchio loads them, so this is said, with the link, rather than refused; a small relative tolerance
+    # admits rounding.
+    e = np.linalg.eigvalsh(0.5 * (I + I.T))
+    tol = 1e-6 * max(np.abs(e).max(), 1e-300)
+    if e[0] < -tol or e[2] > e[0] + e[1] + tol:
+        what = "a negative principal moment" if e[0] < -tol else "moments that violate the triangle inequality"
+        warnings.warn(f"{where}: the inertia has {what} {_short(tuple(float(x) for x in e))}: no rigid body has it",
+                      PhysicalInertiaWarning, stacklevel=4)  # fmt: skip
+
+
+def _unit_axis(joint: Joint) -> np.ndarray:
+    """The joint's axis scaled to unit length; scaled by its largest entry first, so that neither a huge axis
+    (``1e200``) overflows nor a tiny one (``1e-320``) underflows the norm."""
+    axis = np.asarray(joint.axis, float)
+    big = np.abs(axis).max()
+    if big == 0:
+        raise ValueError(f"joint {joint.name!r}: the axis must be nonzero")
+    axis = axis / big
+    return axis / np.linalg.norm(axis)
+
+
+def _check_joint(joint: Joint) -> None:
+    try:
+        xyz, rpy, axis = (np.asarray(x, float) for x in (joint.xyz, joint.rpy, joint.axis))
+    except (TypeError, ValueError):
+        raise ValueError(f"joint {joint.name!r}: xyz, rpy and axis must be numbers") from None
+    if xyz.shape != (3,) or rpy.shape != (3,) or axis.shape != (3,):
+        raise ValueError(f"joint {joint.name!r}: xyz, rpy and axis must have 3 entries each")
+    if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy)) and np.all(np.isfinite(axis))):
+        raise ValueError(f"joint {joint.name!r}: xyz, rpy and axis must be finite")
+    for attr in ("lower", "upper", "effort", "velocity"):
+        value = getattr(joint, attr)
+        if value is not None and (isinstance(value, str) or not np.isscalar(value) or np.isnan(value)):
+            raise ValueError(f"joint {joint.name!r}: {attr} must be a number or None, got {_short(value)}")
+    if joint.lower is not None and joint.upper is not None and joint.lower > joint.upper:
+        raise ValueError(f"joint {joint.name!r}: the lower limit {joint.lower} is above the upper {joint.upper}")
+    for attr in ("effort", "velocity"):
+        if getattr(joint, attr) is not None and getattr(joint, attr) < 0:
+            raise ValueError(f"joint {joint.name!r}: the {attr} limit must be non-negative, got {getattr(joint, attr)}")
+
+
+def _coupling(tree: Tree, joints: Mapping[str, Joint]) -> Coupling | None:
+    """The ``Coupling`` of the tree's mimic joints (``None`` without any): each mimic coordinate follows its leader's,
+    ``q_m = multiplier · q_l + offset``, a chain of mimics resolved to the first leader that is no mimic."""
+    follows = {}
+    for name in tree.joints:
+        j = joints.get(name)
+        if j is None or j.mimic is None:
+            continue
+        leader = joints.get(j.mimic)
+        if leader is None:
+            raise ValueError(f"joint {name!r} mimics {_short(j.mimic)}, which is no joint of the tree")
+        if j.kind not in ("revolute", "continuous", "prismatic") or leader.kind not in (
+                "revolute", "continuous", "prismatic"):  # fmt: skip
+            raise ValueError(f"joint {name!r}: a mimic joint and its leader {leader.name!r} must both be revolute, "
+                             "continuous or prismatic")  # fmt: skip
+        if not (np.isfinite(j.multiplier) and np.isfinite(j.offset)):
+            raise ValueError(f"joint {name!r}: the mimic multiplier and offset must be finite")
+        follows[name] = (j.mimic, float(j.multiplier), float(j.offset))
+    if not follows:
+        return None
+    full = {name: k for name, k in zip(tree.joints, tree.starts) if name in joints and joints[name].kind != "fixed"}
+    free = [c for c in tree.coords if c not in follows]
+    G = np.zeros((tree.n, len(free)))
+    b = np.zeros(tree.n)
+    for c, name in enumerate(free):
+        G[tree.coords.index(name), c] = 1.0
+    for name in follows:
+        a, off, leader, seen = 1.0, 0.0, name, {name}
+        while leader in follows:  # q_name = a q_leader + off, walked up the chain of mimics
+            nxt, mult, o = follows[leader]
+            a, off = a * mult, a * o + off
+            if nxt in seen:
+                raise ValueError(f"joint {name!r}: its mimic joints form a cycle ({sorted(seen)[:4]})")
+            seen.add(nxt)
+            leader = nxt
+        G[full[name], free.index(leader)] = a
+        b[full[name]] = off
+    return Coupling(tuple(map(tuple, G)), tuple(b), tuple(free))
+
+
+def _locked(joints: Sequence[Joint], lock: Mapping[str, float] | None) -> list[Joint]:
+    """``joints`` with those named in ``lock`` made fixed at the given value: the fixed joint's origin absorbs the
+    joint's transform there, ``(R_o Rot(a, v), p_o)`` for an angle and ``(R_o, p_o + R_o a v)`` for a length
+    (Pinocchio's ``buildReducedModel``)."""
+    if lock is None:
+        return list(joints)
+    if not isinstance(lock, Mapping):
+        raise ValueError(f"lock must be a mapping {{joint name: value}}, got {type(lock).__name__}")
+    by_name = {j.name: j for j in joints}
+    unknown = [k for k in lock if k not in by_name]
+    if unknown:
+        raise ValueError(f"lock: no joint named {_short(unknown)}; the joints are {_short(sorted(by_name))}")
+    out = []
+    for j in joints:
+        if j.name not in lock:
+            out.append(j)
+            continue
+        if j.kind not in ("revolute", "continuous", "prismatic"):
+            raise ValueError(f"lock: joint {j.name!r} is {j.kind}; only revolute, continuous or prismatic joints lock")
+        try:
+            v = float(lock[j.name])
+        except (TypeError, ValueError):
+            v = float("nan")
+        if not np.isfinite(v):
+            raise ValueError(f"lock: the value of joint {j.name!r} must be a finite number, got {_short(lock[j.name])}")
+        _check_joint(j)
+        Ro, po, a = rpy_matrix(j.rpy), np.asarray(j.xyz, float), _unit_axis(j)
+        if j.kind == "prismatic":
+            R, p = Ro, po + Ro @ a * v
+        else:
+            R, p = Ro @ np.asarray(axis_rotation(a, v)), po
+        out.append(dataclasses.replace(j, kind="fixed", xyz=tuple(map(float, p)), rpy=matrix_rpy(R), mimic=None))
+    return out
+
+
+MIMIC = ("couple", "independent")
 
 
 def assemble(
@@ -481,45 +797,59 @@ def assemble(
     name: str = "robot",
     q0=None,
     qdot0=None,
+    mimic: str = "couple",
+    lock: Mapping[str, float] | None = None,
 ) -> Robot:
     """A ``Robot`` from ``links`` and the ``joints`` that connect them into a tree.
 
     The root is the one link that is no joint's child. Coordinates are the moving joints in depth-first order
     from the root, a link's children visited in the order of their joints' names (the order of urdfdom and
     Pinocchio). ``q0`` defaults to zero angles and lengths and identity quaternions, ``qdot0`` to rest.
+
+    A joint with ``mimic`` set follows its leader, ``q_m = multiplier · q_l + offset``: with ``mimic="couple"``
+    it has no coordinate of its own (the tree keeps it, and the Lagrangian is ``L(q, q̇) = L_full(G q + b, G q̇)``,
+    ``Coupled``); with ``mimic="independent"`` it is a coordinate like any other. ``lock={joint: value}`` fixes
+    those joints at those values (``_locked``).
     """
+    if mimic not in MIMIC:
+        raise ValueError(f"mimic must be one of {MIMIC}, got {_short(mimic)}")
+    check_gravity(gravity)
+    joints = _locked(joints, lock)
     by_name = {}
     for link in links:
         if link.name in by_name:
-            raise ValueError(f"two links are named {link.name!r}")
+            raise ValueError(f"two links are named {_short(link.name)}")
         _check_link(link)
         by_name[link.name] = link
     children: dict[str, list[Joint]] = {n: [] for n in by_name}
     parent_of: dict[str, Joint] = {}
-    seen = set()
+    joint_of: dict[str, Joint] = {}
     for j in joints:
-        if j.name in seen:
-            raise ValueError(f"two joints are named {j.name!r}")
-        seen.add(j.name)
+        if j.name in joint_of:
+            raise ValueError(f"two joints are named {_short(j.name)}")
+        joint_of[j.name] = j
         if j.kind not in KINDS:
-            raise ValueError(f"joint {j.name!r}: unknown kind {j.kind!r}; use one of {KINDS}")
+            raise ValueError(f"joint {_short(j.name)}: unknown kind {_short(j.kind)}; use one of {KINDS}")
         for end in (j.parent, j.child):
             if end not in by_name:
-                raise ValueError(f"joint {j.name!r} names the link {end!r}, which is not defined")
+                raise ValueError(f"joint {_short(j.name)} names the link {_short(end)}, which is not defined")
         if j.child in parent_of:
             raise ValueError(f"link {j.child!r} is the child of two joints ({parent_of[j.child].name!r}, {j.name!r})")
+        _check_joint(j)
         parent_of[j.child] = j
         children[j.parent].append(j)
     roots = [n for n in by_name if n not in parent_of]
     if len(roots) != 1:
-        raise ValueError(f"the links must form one tree with one root; roots found: {roots}")
+        raise ValueError(f"the links must form one tree with one root; roots found: {_short(roots)}")
 
     order, parents, kinds, jnames, starts, origins, axes, coords = [], [], [], [], [], [], [], []
     moving: list[bool] = []
     n = 0
-
-    def visit(link_name: str, parent: int, joint: Joint | None):
-        nonlocal n
+    # depth first without recursion (a chain of thousands of links): a stack of (link, parent index, joint),
+    # children pushed in reverse so that they are visited in the order of their joints' names
+    stack: list[tuple[str, int, Joint | None]] = [(roots[0], -1, None)]
+    while stack:
+        link_name, parent, joint = stack.pop()
         i = len(order)
         order.append(link_name)
         parents.append(parent)
@@ -528,30 +858,25 @@ def assemble(
             origins.append(((tuple(map(tuple, np.eye(3)))), (0.0, 0.0, 0.0)))
             axes.append((0.0, 0.0, 0.0))
         else:
-            xyz, rpy = np.asarray(joint.xyz, float), np.asarray(joint.rpy, float)
-            axis = np.asarray(joint.axis, float)
-            if xyz.shape != (3,) or rpy.shape != (3,) or axis.shape != (3,):
-                raise ValueError(f"joint {joint.name!r}: xyz, rpy and axis must have 3 entries each")
-            if not (np.all(np.isfinite(xyz)) and np.all(np.isfinite(rpy)) and np.all(np.isfinite(axis))):
-                raise ValueError(f"joint {joint.name!r}: xyz, rpy and axis must be finite")
-            if joint.kind in ("revolute", "continuous", "prismatic"):
-                norm = np.linalg.norm(axis)
-                if norm == 0:
-                    raise ValueError(f"joint {joint.name!r}: the axis must be nonzero")
-                axis = axis / norm
+            axis = _unit_axis(joint) if joint.kind in ("revolute", "continuous", "prismatic") else joint.axis
             kinds.append(joint.kind), jnames.append(joint.name), starts.append(n)
             moving.append(joint.kind != "fixed" or moving[parent])
-            origins.append((tuple(map(tuple, rpy_matrix(rpy))), tuple(xyz)))
-            axes.append(tuple(axis))
+            origins.append((tuple(map(tuple, rpy_matrix(joint.rpy))), tuple(map(float, joint.xyz))))
+            axes.append(tuple(map(float, axis)))
             if joint.kind == "free":
                 coords.extend(f"{joint.name}.{c}" for c in ("x", "y", "z", "qx", "qy", "qz", "qw"))
             elif joint.kind != "fixed":
                 coords.append(joint.name)
             n += _NQ[joint.kind]
-        for j in sorted(children[link_name], key=lambda j: j.name):
-            visit(j.child, i, j)
-
-    visit(roots[0], -1, None)
+        for j in sorted(children[link_name], key=lambda j: j.name, reverse=True):
+            stack.append((j.child, i, j))
+    if len(order) < len(by_name):
+        lost = sorted(set(by_name) - set(order))
+        raise ValueError(f"the links {_short(lost)} are not connected to the root {roots[0]!r} (their joints form "
+                         "a cycle); the links must form one tree")  # fmt: skip
+    if len(set(coords)) < len(coords):
+        twice = sorted({c for c in coords if coords.count(c) > 1})
+        raise ValueError(f"the coordinate names {_short(twice)} occur twice; rename the joints")
     bodies = tuple(i for i in range(len(order)) if moving[i])
     tree = Tree(
         links=tuple(order), parents=tuple(parents), kinds=tuple(kinds), joints=tuple(jnames), starts=tuple(starts),
@@ -561,32 +886,64 @@ def assemble(
         raise ValueError("the robot has no moving joint")
     dtype = jnp.result_type(float)
     inertials = {order[i]: inertial_parameters(l.mass, l.com, l.inertia) for i in bodies for l in [by_name[order[i]]]}
+    if _is_concrete(inertials):
+        for link_name, th in inertials.items():
+            if not np.all(np.isfinite(np.asarray(th))):
+                raise ValueError(f"link {link_name!r}: its inertia about the link origin overflows (mass or com too "
+                                 "large)")  # fmt: skip
+        if not any(np.any(np.asarray(th) != 0) for th in inertials.values()):
+            raise ValueError("the moving links have no mass and no inertia: the mass matrix would be zero")
     damping = [0.0] * n
     for i, link_name in enumerate(order):
         j = parent_of.get(link_name)
         if j is not None and j.kind in ("revolute", "continuous", "prismatic"):
             d = j.damping
             if not isinstance(d, jax.core.Tracer) and not (np.isfinite(d) and d >= 0):
-                raise ValueError(f"joint {j.name!r}: damping must be finite and non-negative, got {d}")
+                raise ValueError(f"joint {j.name!r}: damping must be finite and non-negative, got {_short(d)}")
             damping[starts[i]] = d
+    coupling = _coupling(tree, joint_of) if mimic == "couple" else None
+    out_coords = tree.coords if coupling is None else coupling.coords
+    nr = len(out_coords)
+    if coupling is not None:
+        # the damping forces −d ⊙ q̇_full in reduced coordinates, Gᵀ D G: diagonal, as each mimic follows one leader
+        damping = list(np.asarray(coupling.G).T ** 2 @ np.asarray(damping, float))
     if q0 is None:
-        q0 = np.zeros(n)
-        for k in tree.quaternions():
-            q0[k + 3] = 1.0
+        q0 = np.zeros(nr)
+        for c in (c for c in out_coords if c.endswith(".qw") and c[:-3] in joint_of):
+            q0[out_coords.index(c)] = 1.0
     q0 = jnp.asarray(q0, dtype=dtype)
-    qdot0 = jnp.zeros(n, dtype) if qdot0 is None else jnp.asarray(qdot0, dtype=dtype)
-    if q0.shape != (n,) or qdot0.shape != (n,):
-        raise ValueError(f"q0 and qdot0 must have shape ({n},), got {q0.shape} and {qdot0.shape}")
-    constraints = TreeConstraints(tree) if tree.quaternions() else None
+    qdot0 = jnp.zeros(nr, dtype) if qdot0 is None else jnp.asarray(qdot0, dtype=dtype)
+    if q0.shape != (nr,) or qdot0.shape != (nr,):
+        raise ValueError(f"q0 and qdot0 must have shape ({nr},), got {q0.shape} and {qdot0.shape}")
+    constraints = TreeConstraints(tree, coupling=coupling) if tree.quaternions() else None
     links_drawn = tuple((parents[i], i) for i in range(1, len(order)))
+    model = Model(tree, inertials, jnp.stack([jnp.asarray(x, dtype=dtype) for x in gravity]))
     return Robot(
-        Model(tree, inertials, jnp.stack([jnp.asarray(x, dtype=dtype) for x in gravity])),
+        model if coupling is None else Coupled(model, coupling),
         constraints=constraints,
-        forces=JointForces(jnp.stack([jnp.asarray(d, dtype=dtype) for d in damping])),
+        forces=JointForces(jnp.asarray(np.asarray(damping, dtype=float), dtype=dtype) if _is_concrete(damping)
+                           else jnp.stack([jnp.asarray(d, dtype=dtype) for d in damping])),  # fmt: skip
         q0=q0,
         qdot0=qdot0,
-        positions=LinkOrigins(tree),
-        coords=tree.coords,
+        positions=LinkOrigins(tree, coupling),
+        coords=out_coords,
         links=links_drawn,
         name=name,
+        joint_limits=_limits(tree, joint_of, out_coords),
     )
+
+
+def _limits(tree: Tree, joints: Mapping[str, Joint], coords: tuple) -> Limits:
+    """The joints' limits in ``coords`` order, ``±inf`` (or ``inf``) where a joint gives none; a free joint's
+    seven coordinates have none."""
+    lower, upper, velocity, effort = (np.full(len(coords), v) for v in (-np.inf, np.inf, np.inf, np.inf))
+    for k, c in enumerate(coords):
+        j = joints.get(c)
+        if j is None or j.kind == "free":
+            continue
+        if j.kind == "revolute" or j.kind == "prismatic":
+            lower[k] = -np.inf if j.lower is None else j.lower
+            upper[k] = np.inf if j.upper is None else j.upper
+        velocity[k] = np.inf if j.velocity is None else j.velocity
+        effort[k] = np.inf if j.effort is None else j.effort
+    return Limits(*(tuple(map(float, a)) for a in (lower, upper, velocity, effort)))

@@ -24,6 +24,19 @@ def rpy_matrix(rpy) -> np.ndarray:
     )
 
 
+def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """URDF's ``(roll, pitch, yaw)`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)``, exact to rounding at every pitch.
+
+    Why not the textbook ``atan2`` triple: near pitch ±π/2 it loses roll and yaw to cancellation. Here yaw is taken
+    first (any value works at gimbal lock), then ``Rz(yaw)ᵀ R = Ry(pitch) Rx(roll)`` gives pitch and roll from
+    entries that stay of order one."""
+    yaw = float(np.arctan2(R[1, 0], R[0, 0]))  # atan2(0, 0) = 0 at exact gimbal lock
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    roll = float(np.arctan2(sy * R[0, 2] - cy * R[1, 2], cy * R[1, 1] - sy * R[0, 1]))
+    pitch = float(np.arctan2(-R[2, 0], cy * R[0, 0] + sy * R[1, 0]))
+    return roll, pitch, yaw
+
+
 def axis_rotation(axis: np.ndarray, angle):
     """Rodrigues' ``R = cos θ 1 + sin θ [a]× + (1 − cos θ) a aᵀ`` about the unit constant ``axis``.
 
