@@ -94,7 +94,7 @@ def test_regressor_gives_rnea_and_pinocchios_base_parameter_count(robots, key):
     vs = np.concatenate([REF[f"{key}/v"], rng.normal(size=(40, n))])
     accs = np.concatenate([REF[f"{key}/a"], rng.normal(size=(40, n))])
     Ys = np.asarray(Y(qs, vs, accs))
-    assert Ys.shape[1:] == (robot.n, 10 * len(robot.inertials))
+    assert Ys.shape[1:] == (robot.n, 10 * robot.n)  # one body per moving joint (fixed links merged), Pinocchio's
     tau = REF[f"{key}/rnea"]
     np.testing.assert_allclose(Ys[: len(tau)] @ theta, tau, rtol=0, atol=1e-10 * np.abs(tau).max())
     s = np.linalg.svd(np.concatenate(Ys[len(tau) :]), compute_uv=False)

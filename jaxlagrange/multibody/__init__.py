@@ -10,6 +10,9 @@ kinematics, so every engine function (``simulate``, ``fit``, ``sweep``, ``linear
 - ``close_loop``: holonomic loop-closure constraints between two links (four-bar linkages, parallel mechanisms).
 """
 
+from ._frames import frame_jacobian as frame_jacobian
+from ._frames import frame_placement as frame_placement
+from ._frames import inverse_dynamics as inverse_dynamics
 from ._inertial import inertial_to_log_cholesky as inertial_to_log_cholesky
 from ._inertial import inertial_vector as inertial_vector
 from ._inertial import log_cholesky_to_inertial as log_cholesky_to_inertial

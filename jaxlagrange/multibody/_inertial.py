@@ -30,35 +30,80 @@ def _check(robot):
         raise ValueError(f"expected a jl.multibody.Robot, got {type(robot).__name__}")
 
 
-def inertial_vector(robot: Robot) -> jax.Array:
-    """``θ``, ``(10·links,)``: the moving links' standard parameters, in the regressor's column order."""
+def _offset(tree, link: int, owner: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(R, p)`` of link ``link``'s frame in link ``owner``'s frame, through the fixed joints between them."""
+    R, p = np.eye(3), np.zeros(3)
+    while link != owner:
+        Ro, po = (np.asarray(a, dtype=float) for a in tree.origins[link])
+        R, p = Ro @ R, Ro @ p + po
+        link = tree.parents[link]
+    return R, p
+
+
+def moved_parameters(theta, R, p) -> jax.Array:
+    """The standard parameters of a body given as ``θ`` about a frame ``l``, about a frame in which ``l`` sits at
+    ``(R, p)``: ``m' = m``, ``h' = R h + m p`` and ``I' = R I Rᵀ + m (pᵀp 1 − p pᵀ) + 2 (pᵀh̃) 1 − p h̃ᵀ − h̃ pᵀ``,
+    ``h̃ = R h`` (``I = Σ m (rᵀr 1 − r rᵀ)`` with ``r' = R r + p``)."""
+    theta = jnp.asarray(theta)
+    m, h = theta[0], theta[1:4] @ R.T
+    I = R @ _inertia_matrix(theta) @ R.T + m * (p @ p * np.eye(3) - np.outer(p, p))
+    I = I + 2 * jnp.dot(p, h) * np.eye(3) - jnp.outer(p, h) - jnp.outer(h, p)
+    return jnp.concatenate([m[None], h + m * p, jnp.stack([I[0, 0], I[0, 1], I[1, 1], I[0, 2], I[1, 2], I[2, 2]])])
+
+
+def inertial_vector(robot: Robot, *, merge: bool = True) -> jax.Array:
+    """``θ``, in the regressor's column order: ``(10·bodies,)``, one body per moving joint (its link with the links
+    fixed to it merged, about the joint's link frame: Pinocchio's ``model.inertias`` order), or with
+    ``merge=False`` ``(10·links,)``, each moving link's own parameters (``Robot.inertials``' order)."""
     _check(robot)
-    tree = robot.tree
-    return jnp.concatenate([jnp.asarray(robot.lagrangian.inertials[tree.links[i]]) for i in tree.bodies])
+    tree, inertials = robot.tree, robot.lagrangian.inertials
+    per_link = [jnp.asarray(inertials[tree.links[i]]) for i in tree.bodies]
+    if not merge:
+        return jnp.concatenate(per_link)
+    merged = {}
+    for i, owner, th in zip(tree.bodies, tree.owners(), per_link):
+        th = th if i == owner else moved_parameters(th, *_offset(tree, i, owner))
+        merged[owner] = th if owner not in merged else merged[owner] + th
+    return jnp.concatenate(list(merged.values()))
 
 
-def regressor(robot: Robot) -> Callable:
-    """``Y(q, q̇, q̈, t=0) -> (n, 10·links)`` with the rigid-body joint torques (inverse dynamics, no damping, no
-    inputs) ``τ = d/dt ∂L/∂q̇ − ∂L/∂q = Y θ``, ``θ = inertial_vector(robot)``.
+def regressor(robot: Robot, *, merge: bool = True) -> Callable:
+    """``Y(q, q̇, q̈, t=0) -> (n, 10·bodies)`` with the rigid-body joint torques (inverse dynamics, no damping, no
+    inputs) ``τ = d/dt ∂L/∂q̇ − ∂L/∂q = Y θ``, ``θ = inertial_vector(robot, merge=merge)``: by default 10 columns per
+    moving joint (the links fixed to a moving link merged into it, Pinocchio's ``computeJointTorqueRegressor``),
+    with ``merge=False`` 10 per moving link.
 
     ``L = θ·φ(q, q̇)`` with the features ``φ`` of ``Tree.features``, so ``Y = (d/dt ∂φ/∂q̇ − ∂φ/∂q)ᵀ``: the
-    Euler–Lagrange operator applied to ``φ``'s entries, ``n`` forward tangents rather than one per parameter.
-    On a free joint's quaternion coordinates ``τ`` is the Euler–Lagrange residual in the quaternion rates; add the
-    multiplier term ``2 λ quat`` for the constrained motion.
+    Euler–Lagrange operator applied to ``φ``'s entries, ``n`` forward tangents rather than one per parameter. A
+    link fixed to a moving link has the energy of its parameters moved into that link's frame (``moved_parameters``)
+    with that link's features, so merging keeps the owners' columns. For mimic joints (``Robot.coupling``,
+    ``q_full = G q + b``) ``Y = Gᵀ Y_full(G q + b, G q̇, G q̈)``. On a free joint's quaternion coordinates ``τ`` is the
+    Euler–Lagrange residual in the quaternion rates; add the multiplier term ``2 λ quat`` for the constrained motion
+    (there the merged and per-link forms agree, their quaternion regularizers differing only off the constraint).
     """
     _check(robot)
-    tree, gravity = robot.tree, robot.lagrangian.gravity
+    tree, gravity, coupling = robot.tree, robot.lagrangian.gravity, robot.coupling
+    if merge:
+        owners = tree.owners()
+        keep = np.concatenate([np.arange(10 * j, 10 * j + 10) for j, (i, o) in enumerate(zip(tree.bodies, owners))
+                               if i == o])  # fmt: skip
+    else:
+        keep = None
 
     def Y(q, qdot, qddot, t=0.0):
         q, qdot, qddot = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(qddot)
         check_state_shapes("regressor", robot, q=q, qdot=qdot, qddot=qddot)
+        if coupling is not None:
+            q, qdot, qddot = coupling.full(q), coupling.rate(qdot), coupling.rate(qddot)
 
         def phi(q_, v_):
-            return tree.feature_vector(gravity, q_, v_)
+            f = tree.feature_vector(gravity, q_, v_)
+            return f if keep is None else f[keep]
 
         dphi_dq = jax.jacfwd(phi, argnums=0)(q, qdot)
         _, dP = jax.jvp(lambda q_, v_: jax.jacfwd(phi, argnums=1)(q_, v_), (q, qdot), (qdot, qddot))
-        return (dP - dphi_dq).T
+        Yfull = (dP - dphi_dq).T
+        return Yfull if coupling is None else coupling.reduce(Yfull.T).T
 
     return Y
 

@@ -246,6 +246,14 @@ class Tree:
         dtype = jnp.result_type(q)
         return jnp.stack([jnp.asarray(f, dtype=dtype) for phi in self.features(gravity, q, qdot) for f in phi])
 
+    def owners(self) -> tuple:
+        """For each moving link (``bodies`` order), the index of the link whose moving joint carries it: itself when
+        its own joint moves, else its nearest ancestor through fixed joints (Pinocchio's body of that joint)."""
+        out = {}
+        for i in self.bodies:
+            out[i] = i if self.kinds[i] != "fixed" else out[self.parents[i]]
+        return tuple(out[i] for i in self.bodies)
+
     def quaternions(self) -> tuple:
         """The first coordinate of each free joint's quaternion."""
         return tuple(s + 3 for s, kind in zip(self.starts, self.kinds) if kind == "free")
@@ -555,8 +563,10 @@ class Robot(System):
 
     def with_inertials(self, p) -> Robot:
         """The same robot with the inertial parameters ``p``: a dict like ``inertials`` (links left out keep their
-        values, each a ``(10,)`` vector) or a flat ``(10·links,)`` vector in ``inertial_vector`` order. Only data
-        change: no recompile."""
+        values, each a ``(10,)`` vector), a flat ``(10·bodies,)`` vector in ``inertial_vector`` order (one body per
+        moving joint, given to the joint's own link; the links fixed to it become massless) or a flat
+        ``(10·links,)`` vector per moving link (``inertial_vector(robot, merge=False)``). Only data change: no
+        recompile."""
         names = [self.tree.links[i] for i in self.tree.bodies]
         if isinstance(p, Mapping):
             unknown = sorted(set(p) - set(names))
@@ -569,10 +579,19 @@ class Robot(System):
                                      f"{np.shape(v)}")  # fmt: skip
             new = {**self.lagrangian.inertials, **p}
         else:
-            if np.shape(p) != (10 * len(names),):
-                raise ValueError(f"with_inertials: a flat vector must have shape ({10 * len(names)},), "
-                                 f"got {np.shape(p)}")
-            new = {name: p[10 * j : 10 * j + 10] for j, name in enumerate(names)}
+            owners = self.tree.owners()
+            carried = [self.tree.links[i] for i in dict.fromkeys(owners)]
+            if np.shape(p) == (10 * len(carried),):
+                # inertial_vector's (merged) order: each moving joint's body on its own link, its fixed links empty
+                zero = jnp.zeros(10, dtype=jnp.result_type(p))
+                new = {name: zero for name in names}
+                new.update({name: p[10 * j : 10 * j + 10] for j, name in enumerate(carried)})
+            elif np.shape(p) == (10 * len(names),):
+                new = {name: p[10 * j : 10 * j + 10] for j, name in enumerate(names)}
+            else:
+                raise ValueError(f"with_inertials: a flat vector must have shape ({10 * len(carried)},) (one body per "
+                                 f"moving joint, inertial_vector's order) or ({10 * len(names)},) (per moving link), "
+                                 f"got {np.shape(p)}")  # fmt: skip
         return self._with_model(inertials=new)
 
     def with_inputs(self, inputs: Callable | None) -> Robot:
@@ -717,7 +736,7 @@ def _coupling(tree: Tree, joints: Mapping[str, Joint]) -> Coupling | None:
     follows = {}
     for name in tree.joints:
         j = joints.get(name)
-        if j is None or j.mimic is None:
+        if j is None or j.mimic is None or j.kind == "fixed":  # a fixed joint's <mimic> moves nothing (Pinocchio)
             continue
         leader = joints.get(j.mimic)
         if leader is None:
@@ -725,7 +744,7 @@ def _coupling(tree: Tree, joints: Mapping[str, Joint]) -> Coupling | None:
         if j.kind not in ("revolute", "continuous", "prismatic") or leader.kind not in (
                 "revolute", "continuous", "prismatic"):  # fmt: skip
             raise ValueError(f"joint {name!r}: a mimic joint and its leader {leader.name!r} must both be revolute, "
-                             "continuous or prismatic")  # fmt: skip
+                             "continuous or prismatic (a locked leader needs its mimics locked too)")  # fmt: skip
         if not (np.isfinite(j.multiplier) and np.isfinite(j.offset)):
             raise ValueError(f"joint {name!r}: the mimic multiplier and offset must be finite")
         follows[name] = (j.mimic, float(j.multiplier), float(j.offset))
