@@ -119,8 +119,8 @@ def test_mimic_joint_follows_its_leader_as_the_coupled_lagrangian(coupled):
     np.testing.assert_allclose(jl.mass_matrix(coupled)(q, v, 0.0), jl.mass_matrix(L)(q, v, 0.0), rtol=1e-13)
     np.testing.assert_allclose(jl.accelerations(coupled)(q, v, 0.0), jl.accelerations(L)(q, v, 0.0), rtol=1e-12)
     # the tool frame sits where the full robot puts it with b = K a + B
-    np.testing.assert_allclose(mb.frame_placement(coupled, "tool")(q)[1],
-                               mb.frame_placement(full, "tool")(jnp.array([0.3, K * 0.3 + B]))[1], atol=1e-15)  # fmt: skip
+    tool_full = mb.frame_placement(full, "tool")(jnp.array([0.3, K * 0.3 + B]))[1]
+    np.testing.assert_allclose(mb.frame_placement(coupled, "tool")(q)[1], tool_full, atol=1e-15)
     # the regressor's torques are the inverse dynamics of the coupled model
     a = jnp.array([1.3])
     np.testing.assert_allclose(mb.regressor(coupled)(q, v, a) @ mb.inertial_vector(coupled),
