@@ -76,6 +76,7 @@ nav:
       - "The Lagrangian L(q, q̇, t)": concepts/lagrangian.md
       - Problems and routes: concepts/problems.md
       - Constraints and multipliers: concepts/constraints.md
+      - Robots: concepts/robots.md
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
       - Devices: concepts/devices.md

@@ -8,6 +8,8 @@ kinematics, so every engine function (``simulate``, ``fit``, ``sweep``, ``linear
   from them to the joint torques.
 - ``log_cholesky_to_inertial`` and its inverse: a parameterization that keeps fitted inertias physical.
 - ``close_loop``: holonomic loop-closure constraints between two links (four-bar linkages, parallel mechanisms).
+- ``frame_placement``, ``frame_jacobian``, ``inverse_dynamics``: a link frame's pose and Jacobian in the world, and
+  the rigid-body torques ``τ = M q̈ − f``; ``Robot.limits`` the joints' limits (data).
 """
 
 from ._frames import frame_jacobian as frame_jacobian
