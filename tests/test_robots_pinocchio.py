@@ -156,7 +156,8 @@ def test_every_urdf_that_pinocchio_loads_loads():
         mimics = {model.names[i] for i in range(1, model.njoints) if model.joints[i].shortname() == "JointModelMimic"}
         assert robot.coords == tuple(n for n in model.names[1:] if n not in mimics), path
         loaded += 1
-        if not mimics or model.nv > 20 or any(model.joints[i].nq != model.joints[i].nv for i in range(1, model.njoints)):
+        continuous = any(model.joints[i].nq != model.joints[i].nv for i in range(1, model.njoints))
+        if not mimics or model.nv > 20 or continuous:
             continue  # continuous joints: Pinocchio's (cos, sin) coordinates; the order check above covers them
         q = pin.randomConfiguration(model)
         q[~np.isfinite(q)] = 0.0
