@@ -150,7 +150,10 @@ def test_every_urdf_that_pinocchio_loads_loads():
         except Exception:  # noqa: BLE001 (Pinocchio refuses it: not ours to load)
             continue
         if model.nq == 0:
-            exceptions[path.name] = "no moving joint (Pinocchio builds an empty model; assemble refuses it)"
+            # one body and no joint (a drone): Pinocchio builds an empty model, we refuse a robot without motion and
+            # load it as a free body
+            exceptions[path.name] = "no moving joint: loads with floating_base=True"
+            assert len(mb.from_urdf(path, floating_base=True).coords) == 7
             continue
         robot = mb.from_urdf(path)
         mimics = {model.names[i] for i in range(1, model.njoints) if model.joints[i].shortname() == "JointModelMimic"}

@@ -902,7 +902,8 @@ def assemble(
         origins=tuple(origins), axes=tuple(axes), bodies=bodies, coords=tuple(coords), n=n,
     )  # fmt: skip
     if n == 0:
-        raise ValueError("the robot has no moving joint")
+        raise ValueError("the robot has no moving joint (for a single free body, as a drone, pass "
+                         "floating_base=True)")  # fmt: skip
     dtype = jnp.result_type(float)
     inertials = {order[i]: inertial_parameters(l.mass, l.com, l.inertia) for i in bodies for l in [by_name[order[i]]]}
     if _is_concrete(inertials):
