@@ -311,3 +311,12 @@ def test_loading_real_robot_files_warns_only_about_their_inertias():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         mb.from_urdf(mb.bundled_urdf("ur5"))
+
+
+def test_a_megabyte_name_in_any_message_is_cut():
+    name = "j" * 1_000_000
+    _refused(_urdf(_joint(name=name, inner='<axis xyz="0 0 0"/>')), "nonzero")
+    with pytest.raises(ValueError) as info:
+        mb.assemble([mb.Link("a", 1.0, inertia=np.eye(3)), mb.Link("b")], [mb.Joint(name, "revolute", "a", "b",
+                                                                                     axis=(0, 0, 0))])  # fmt: skip
+    assert len(str(info.value)) <= 300

@@ -640,8 +640,14 @@ class Robot(System):
 
 def _short(value, limit: int = 60) -> str:
     """``repr(value)`` cut to ``limit`` characters, so that a refusal stays one short line whatever it echoes."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 5] + "…" + text[-4:]
+    return bounded(repr(value), limit)
+
+
+def bounded(text: str, limit: int = 300) -> str:
+    """``text`` on one line and cut to ``limit`` characters (a name in a hostile file can be megabytes long)."""
+    text = " ".join(text.split())
+    half = limit // 2
+    return text if len(text) <= limit else text[:half] + "…" + text[-(limit - half - 1) :]  # the reason comes last
 
 
 def _is_concrete(*values) -> bool:
@@ -830,6 +836,13 @@ def assemble(
     ``Coupled``); with ``mimic="independent"`` it is a coordinate like any other. ``lock={joint: value}`` fixes
     those joints at those values (``_locked``).
     """
+    try:
+        return _assemble(links, joints, gravity=gravity, name=name, q0=q0, qdot0=qdot0, mimic=mimic, lock=lock)
+    except ValueError as e:
+        raise ValueError(bounded(str(e))) from None
+
+
+def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
     if mimic not in MIMIC:
         raise ValueError(f"mimic must be one of {MIMIC}, got {_short(mimic)}")
     check_gravity(gravity)

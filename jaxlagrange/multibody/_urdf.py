@@ -27,7 +27,7 @@ from xml.parsers import expat
 
 import numpy as np
 
-from ._model import MIMIC, Joint, Link, Robot, _short, assemble, check_flag, check_gravity
+from ._model import MIMIC, Joint, Link, Robot, _short, assemble, bounded, check_flag, check_gravity
 from ._spatial import rpy_matrix
 
 _KIND = {"revolute": "revolute", "continuous": "continuous", "prismatic": "prismatic", "fixed": "fixed",
@@ -101,7 +101,7 @@ def _link(el) -> Link:
     name = el.get("name")
     if not name:
         raise ValueError("URDF <link>: missing attribute 'name'")
-    where = f"<link name={name!r}>"
+    where = f"<link name={_short(name)}>"
     inertial = el.find("inertial")
     if inertial is None:
         return Link(name)
@@ -130,7 +130,7 @@ def _joint(el) -> Joint:
     if not name:
         raise ValueError("URDF <joint>: missing attribute 'name'")
     kind = el.get("type")
-    where = f"<joint name={name!r}>"
+    where = f"<joint name={_short(name)}>"
     if kind == "planar":
         raise ValueError(f"URDF {where}: type 'planar' is not supported; use a floating joint or two prismatic joints")
     if kind not in _KIND:
@@ -185,6 +185,13 @@ def from_urdf(source, *, mimic: str = "couple", lock=None, gravity=(0.0, 0.0, -9
     reading): it is a coordinate of its own. ``lock={joint: value}`` fixes those joints at those values
     (``pin.buildReducedModel``): they become fixed joints and leave ``coords``.
     """
+    try:
+        return _from_urdf(source, mimic, lock, gravity, floating_base)
+    except ValueError as e:
+        raise ValueError(bounded(str(e))) from None
+
+
+def _from_urdf(source, mimic, lock, gravity, floating_base) -> Robot:
     floating_base = check_flag(floating_base, "from_urdf: floating_base")
     if mimic not in MIMIC:
         raise ValueError(f"from_urdf: mimic must be one of {MIMIC}, got {_short(mimic)}")
