@@ -371,16 +371,17 @@ class Coupling:
 
     def full(self, q):
         """``G q + b``; for velocities and accelerations (no offset) use ``rate``."""
-        return self.rate(q) + np.asarray(self.b, dtype=float).astype(jnp.result_type(q))
+        q = self.rate(q)
+        return q + np.asarray(self.b, dtype=float).astype(q.dtype)
 
     def rate(self, qdot):
         """``G q̇``."""
-        qdot = jnp.asarray(qdot)
+        qdot = jnp.asarray(qdot, dtype=jnp.result_type(qdot, float))  # an integer state must not truncate G
         return qdot @ np.asarray(self.G, dtype=float).T.astype(qdot.dtype)
 
     def reduce(self, tau):
         """``Gᵀ τ``: a generalized force on ``q_full`` as one on ``q`` (virtual work), along the last axis."""
-        tau = jnp.asarray(tau)
+        tau = jnp.asarray(tau, dtype=jnp.result_type(tau, float))
         return tau @ np.asarray(self.G, dtype=float).astype(tau.dtype)
 
 
