@@ -307,3 +307,28 @@ def test_body_rotations_survive_the_roll_pitch_yaw_origins():
             R = rpy_matrix((r, rng.choice([-1.0, 1.0]) * (np.pi / 2 - gap), y))
             worst = max(worst, np.abs(rpy_matrix(_rpy(R)) - R).max())
     assert worst < 1e-14
+
+
+def test_locked_joint_is_mujocos_model_held_at_that_angle():
+    """Hinge 'j' held at qpos 0.4 (``lock``): the remaining joint's mass is MuJoCo's M[k, k] there, and its
+    acceleration the k row of MuJoCo's ``M q̈ = −bias + passive`` with q̈_j = q̇_j = 0 (the held joint's reaction
+    balances its own row), from mj_forward at that state."""
+    xml = ("<mujoco><worldbody><body name='b'><joint name='j' type='hinge' axis='0 1 0' pos='0 0 .3' ref='.2' "
+           "damping='.3' stiffness='2'/><geom size='.1' mass='1' pos='.2 0 0'/><body name='c' pos='0 0 1'>"
+           "<joint name='k' type='hinge' axis='1 0 0' damping='.1'/><geom size='.1' mass='1' pos='0 .3 .1'/>"
+           "</body></body></worldbody></mujoco>")  # fmt: skip
+    m = mujoco.MjModel.from_xml_string(xml)
+    robot = mb.from_mjcf(xml, lock={"j": 0.4})
+    assert robot.coords == ("k",)
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = [0.4, -0.7], [0.0, 1.3]
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, M, d.qM) if hasattr(d, "qM") else mujoco.mj_fullM(m, d, M)
+    expected = (-d.qfrc_bias[1] + d.qfrc_passive[1]) / M[1, 1]
+    assert abs(expected) > 0.1  # gravity, the spin and the damping all act on k
+    q, v = jnp.array([-0.7]), jnp.array([1.3])
+    np.testing.assert_allclose(jl.mass_matrix(robot)(q, v, 0.0), [[M[1, 1]]], rtol=1e-12)
+    np.testing.assert_allclose(jl.accelerations(robot)(q, v, 0.0), [expected], rtol=1e-10)
+    with pytest.raises(ValueError, match="lock must be"):
+        mb.from_mjcf(xml, lock={"nope": 0.0})

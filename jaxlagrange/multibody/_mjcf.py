@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Mapping
 from typing import Any
 
 import jax
@@ -236,7 +237,7 @@ def _unique(name: str, used: set) -> str:
     return name
 
 
-def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
+def from_mjcf(source, *, ignore_actuators: bool = False, lock=None) -> Robot:
     """A ``Robot`` from an MJCF file path, its XML text, or a compiled ``mujoco.MjModel``, through MuJoCo's own
     compiler (``pip install "jaxlagrange[robots]"``): defaults, ``inertiafromgeom``, ``<include>``, angles in
     degrees and frame orientations (``quat``, ``euler``, ``axisangle``, ``xyaxes``…) are all resolved by MuJoCo,
@@ -266,6 +267,11 @@ def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
     own ``armature`` and ``damping`` (a reflected rotor, ``a g²`` and ``d g²`` on its joint) are. An actuator that
     acts at zero control (a position or velocity servo's bias, activation dynamics) is refused, unless
     ``ignore_actuators=True``: the Robot is then MuJoCo's model with ``<flag actuation="disable">``.
+
+    ``lock={joint: value}`` fixes hinge and slide joints at those ``qpos`` values (as ``from_urdf``'s ``lock``):
+    they leave the coordinates, with their armature and springs. MuJoCo's joint equality constraints (its mimic
+    joints) are solved by its soft constraint solver and are refused; a URDF ``<mimic>`` gives the exact coupling.
+
     Refused with a ``ValueError`` naming the element: ball joints, ``frictionloss``, polynomial damping or
     stiffness, damping/armature/stiffness on a free joint, negative armature, tendons with stiffness, damping,
     friction or armature (others only transmit actuators), active equality constraints (inactive ones are read as
@@ -365,9 +371,18 @@ def from_mjcf(source, *, ignore_actuators: bool = False) -> Robot:
             k = int(m.jnt_qposadr[j])
             q0[k + 3 : k + 7] = np.roll(q0[k + 3 : k + 7], -1)  # (w, x, y, z) -> (x, y, z, w)
     gravity = (0.0, 0.0, 0.0) if _disabled(mujoco, m, "mjDSBL_GRAVITY") else tuple(float(g) for g in m.opt.gravity)
+    if lock is not None:
+        # a locked hinge or slide leaves the coordinates, with its rotor and spring (no motion: no energy change)
+        if not isinstance(lock, Mapping) or any(not isinstance(k, str) or k not in expected for k in lock):
+            raise ValueError(f"from_mjcf {where}: lock must be {{joint name: qpos value}} naming hinge or slide "
+                             f"joints; the coordinates are {_short(expected)}")  # fmt: skip
+        keep = [k for k, c in enumerate(expected) if c not in lock]
+        expected = [expected[k] for k in keep]
+        armature, stiffness, springref = ([x[k] for k in keep] for x in (armature, stiffness, springref))
+        q0 = q0[keep]
     try:
         name = m.names.split(b"\0", 1)[0].decode() or "mjcf"  # the model's name comes first in MuJoCo's names
-        robot = assemble(links, joints, gravity=gravity, name=name, q0=q0)
+        robot = assemble(links, joints, gravity=gravity, name=name, q0=q0, lock=lock)
     except ValueError as e:
         raise ValueError(f"from_mjcf {where}: {e}") from None
     if robot.coords != tuple(expected):  # the naming above keeps assemble's depth-first order MuJoCo's
