@@ -93,7 +93,7 @@ def lyapunov_exponent(
 
     Returns:
       ``λ`` of shape ``(...)``, in units of 1/time. With ``return_history``: ``(λ, t (K,), λ(t) (..., K))``, the
-      estimate ``Σ_{j≤k} ln |δx_j| / t_k`` after each renormalization.
+        estimate ``Σ_{j≤k} ln |δx_j| / t_k`` after each renormalization.
     """
     problem = make_problem(L, constraints, forces, velocity_constraints)
     q0, qdot0, dtype = _checked(problem, q0, qdot0, dt, steps, t0)

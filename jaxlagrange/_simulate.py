@@ -475,10 +475,10 @@ def simulate(
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-      failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
-      in the dtype of ``q0``/``qdot0``. A trajectory whose
-      state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
-      ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
+        failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
+        in the dtype of ``q0``/``qdot0``. A trajectory whose state went non-finite, whose implicit step did not
+        converge or whose constraints drifted off tolerance has ``ok = False``; ``jl.raise_if_failed(traj)`` turns
+        that into an error.
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)

@@ -39,11 +39,12 @@ def state_space(system: Callable, q_eq, qdot_eq=None, u_eq=None, t=0.0) -> tuple
       t: the time of the reference.
 
     Returns:
-      ``A (2d, 2d)`` and ``B (2d, k)``: the exact Jacobians of ``ẋ = (q̇, q̈(q, q̇, t, u))`` in ``x`` and ``u`` at the
-      reference (by autodiff, through ``jl.linearize``), ``d = n`` without constraints. With holonomic
-      constraints ``d = n − m`` and ``x = (δs, δṡ)`` are the coordinates of the tangent space of ``jl.linearize``,
-      ``δq = basis @ δs`` with ``basis = jl.linearize(...).basis`` (``(n, n − m)``, orthonormal); the reference
-      must then be at rest on the surface.
+      A: ``(2d, 2d)``, the exact Jacobian of ``ẋ = (q̇, q̈(q, q̇, t, u))`` in ``x`` at the reference (by autodiff,
+          through ``jl.linearize``), ``d = n`` without constraints. With holonomic constraints ``d = n − m`` and
+          ``x = (δs, δṡ)`` are the coordinates of the tangent space of ``jl.linearize``, ``δq = basis @ δs`` with
+          ``basis = jl.linearize(...).basis`` (``(n, n − m)``, orthonormal); the reference must then be at rest on
+          the surface.
+      B: ``(2d, k)``, the Jacobian of the same ``ẋ`` in the input ``u``, ``k`` its width.
 
     For the cart-pole at the top, ``A`` and ``B`` are the textbook model for LQR
     (``scipy.linalg.solve_continuous_are(A, B, Q, R)``).

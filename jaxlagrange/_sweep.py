@@ -110,7 +110,7 @@ def sweep(
 
     Returns:
       ``Trajectory(t (S,), q (P, S, n), qdot (P, S, n), multipliers (P, S, m) or None)``; ``q``, ``qdot`` and
-      ``multipliers`` are sharded along ``P`` over the devices.
+        ``multipliers`` are sharded along ``P`` over the devices.
 
     Several hosts: start the same program on every host and call ``jax.distributed.initialize()`` (with the
     coordinator address, process count and id, or nothing on a cluster JAX detects) before anything else. Then

@@ -165,3 +165,55 @@ def test_docstring_examples_run():
     for t in tests:
         runner.run(t)
     assert runner.failures == 0, f"{runner.failures} docstring example(s) failed (output above)"
+
+
+def _griffe_package():
+    """The package as mkdocstrings sees it: griffe's static load, with the site's extension and docstring style."""
+    griffe = pytest.importorskip("griffe")
+    extensions = griffe.load_extensions(f"{DOCS / '_hooks' / 'griffe_systems.py'}:SystemsSubpackage")
+    return griffe.load(
+        "jaxlagrange", docstring_parser="google", extensions=extensions, resolve_aliases=True, resolve_external=False
+    )
+
+
+def _returned_values(function) -> int:
+    """How many values ``function`` returns by its annotation: the items of a fixed ``tuple[...]``, else one."""
+    ann = function.returns
+    elements = ann.slice.elements if getattr(ann, "is_tuple", False) else None
+    return len(elements) if elements and "..." not in map(str, elements) else 1
+
+
+def _returns_rows(package, names: set[str]) -> dict[str, tuple[int, int]]:
+    """``path -> (rows of the rendered Returns table, values returned)`` where the two differ, for every public
+    function, class and public method of a public class."""
+    wrong = {}
+    for full in sorted(names):
+        obj = package[full.removeprefix("jaxlagrange.")]
+        members = [m for k, m in obj.members.items() if not k.startswith("_")] if obj.is_class else []
+        for o in [obj, *members]:
+            if not (o.is_function and o.docstring):
+                continue
+            sections = o.docstring.parse("google", warn_unknown_params=False, warn_missing_types=False)
+            for section in sections:
+                if section.kind.value == "returns" and len(section.value) != _returned_values(o):
+                    wrong[o.path] = (len(section.value), _returned_values(o))
+    return wrong
+
+
+def test_every_returns_section_renders_one_row_per_returned_value():
+    # griffe (mkdocstrings' parser) makes a table row of every line of a Returns section at the item indentation, so a
+    # description that goes on at that indentation renders as several rows with spurious types: it must continue on
+    # lines indented one more level. A tuple annotation documents one row per element, anything else one row.
+    wrong = _returns_rows(_griffe_package(), public_names())
+    assert not wrong, (
+        f"Returns sections that render as (rows, values returned) {wrong}: indent a description's continuation lines "
+        "one more level, and name each element of a returned tuple ('A: ...')"
+    )
+
+
+def test_the_returns_check_sees_a_description_split_into_rows():
+    # the check can fail: a continuation line at the item indentation is a second row of simulate's table
+    package = _griffe_package()
+    simulate = package["simulate"]
+    simulate.docstring.value = "Run.\n\nReturns:\n  ``Trajectory``, its shapes\n  and its flags.\n"
+    assert _returns_rows(package, {"jaxlagrange.simulate"}) == {"jaxlagrange.simulate": (2, 1)}
