@@ -30,10 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
 
-from ._checks import check_newton_options
+from ._checks import check_newton_options, check_state
 from ._dynamics import euler_lagrange_residual
 from ._motion import accelerations, multipliers
 from ._newton import default_tol, newton, polish
+from ._problem import make_problem
 from ._pytree import combine, is_tracer, partition
 from ._system import System
 
@@ -100,11 +101,22 @@ def _own_constraints(name: str, L, constraints):
     return constraints
 
 
+def _real(name: str, arg: str, x):
+    """``x`` as a real array; a string, a ragged list or a complex value is a one-line ``ValueError``."""
+    try:
+        x = jnp.asarray(x)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: {arg} must be an array of real numbers: {str(e).splitlines()[0]}") from None
+    if not (jnp.issubdtype(x.dtype, jnp.floating) or jnp.issubdtype(x.dtype, jnp.integer)):
+        raise ValueError(f"{name}: {arg} must be an array of real numbers, got dtype {x.dtype}")
+    return x
+
+
 def _state(name: str, q, qdot):
-    q = jnp.asarray(q)
+    q = _real(name, "q_eq", q)
     if not jnp.issubdtype(q.dtype, jnp.floating):
         q = q.astype(jnp.result_type(float))
-    qdot = jnp.zeros_like(q) if qdot is None else jnp.asarray(qdot, dtype=q.dtype)
+    qdot = jnp.zeros_like(q) if qdot is None else _real(name, "qdot_eq", qdot).astype(q.dtype)
     if q.ndim != 1 or qdot.shape != q.shape:
         raise ValueError(f"{name}: q_eq and qdot_eq must both have shape (n,), got {q.shape} and {qdot.shape}")
     if not is_tracer(q, qdot) and not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
@@ -166,11 +178,11 @@ def _linearize(data, q, qdot, t, *, static):
     qddot = accelerations(L, C, Q)(q, qdot, t)
     K, Cv, M = jax.jacfwd(euler_lagrange_residual(L, Q), argnums=(0, 1, 2))(q, qdot, qddot, t)
     if C is None:
-        return Linearization(M, Cv, K, jnp.eye(q.shape[0], dtype=q.dtype)), None, None
+        return Linearization(M, Cv, K, jnp.eye(q.shape[0], dtype=q.dtype)), None, None, qddot
     lam = multipliers(L, C, Q)(q, qdot, t)
     curvature = jax.hessian(lambda x: jnp.dot(lam, C(x, t)))(q)  # λ^α ∂²C_α/∂q²
     T, sv = _tangent_basis(jax.jacfwd(C, argnums=0)(q, t))
-    return Linearization(T.T @ M @ T, T.T @ Cv @ T, T.T @ (K - curvature) @ T, T), C(q, t), sv
+    return Linearization(T.T @ M @ T, T.T @ Cv @ T, T.T @ (K - curvature) @ T, T), C(q, t), sv, qddot
 
 
 def linearize(
@@ -198,16 +210,23 @@ def linearize(
     return _linearization("linearize", L, q_eq, qdot_eq, t, constraints, forces)
 
 
-def _linearization(name: str, L, q_eq, qdot_eq, t, constraints, forces) -> Linearization:
+def _linearization(name: str, L, q_eq, qdot_eq, t, constraints, forces, *, drift: bool = False):
+    """The ``Linearization`` (with ``drift``: and the reference acceleration ``q̈₀``), after the checks."""
     q, qdot = _state(name, q_eq, qdot_eq)
     _check_coordinates(name, "q_eq", L, q, qdot, t)
+    try:
+        # a singular M has no q̈ to linearize about: refused here, as jl.accelerations does, not returned as NaN
+        plain = make_problem(L, solver="lu").replace(constraints=None, velocity_constraints=None)
+        check_state(plain, q[None], qdot[None], jnp.asarray(t, q.dtype), surface=False)
+    except ValueError as e:
+        raise ValueError(f"{name}: " + str(e).replace("the initial state", "q_eq").split("; solver=")[0]) from None
     C = _own_constraints(name, L, constraints)
     if isinstance(L, System) and forces is None:
         forces = L.forces
     if C is not None and not is_tracer(qdot) and np.any(np.asarray(qdot) != 0):
         raise ValueError(f"{name}: with constraints, linearize about an equilibrium at rest (qdot_eq = 0)")
     data, static = partition((L, C, forces))
-    lin, c, sv = _linearize(data, q, qdot, jnp.asarray(t, dtype=q.dtype), static=static)
+    lin, c, sv, qddot = _linearize(data, q, qdot, jnp.asarray(t, dtype=q.dtype), static=static)
     if C is not None and not is_tracer(c, sv):
         if not float(sv[-1]) > 1e3 * float(jnp.finfo(q.dtype).eps) * max(float(sv[0]), 1.0):
             raise ValueError(
@@ -218,7 +237,7 @@ def _linearization(name: str, L, q_eq, qdot_eq, t, constraints, forces) -> Linea
                 f"{name}: q_eq is off the constraint surface (max |C| = {float(jnp.max(jnp.abs(c))):.3g}); "
                 "use jl.project or jl.equilibria(..., constraints=C) to find a point on it"
             )
-    return lin
+    return (lin, qddot) if drift else lin
 
 
 def _fix_sign(V):

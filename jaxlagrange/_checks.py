@@ -106,6 +106,37 @@ def check_save_every(save_every, steps: int) -> int:
     return int(save_every)
 
 
+def input_width(forces) -> int | None:
+    """The width ``k`` of the input row that forces ``Q(q, q̇, t, u)`` declare (their ``input_width``: a robot's
+    ``ActuatedJointForces`` has one per actuated joint), or ``None`` when they declare none."""
+    width = getattr(forces, "input_width", None)
+    return None if width is None else int(width)
+
+
+def check_input_width(forces, q, qdot, t, u, *, name: str = "controls") -> None:
+    """Refuse an input row ``u (k,)`` that forces ``Q(q, q̇, t, u)`` cannot take, before anything runs: a width other
+    than the one they declare (``input_width``), or one their trial trace (``jax.eval_shape``) fails on. Without
+    the first, JAX broadcasts a ``(1,)`` row onto every actuated joint; without the second, a too-wide row ends in a
+    raw broadcasting error from inside the forces. ``name`` is the argument that gave ``u`` (``controls``,
+    ``u_eq``); ``simulate``, ``sweep``, ``state_space`` and ``fit`` all call this."""
+    k = int(jnp.shape(u)[-1])
+    width = input_width(forces)
+    if width is not None and k != width:
+        raise ValueError(
+            f"{name} has {k} input column(s), but the forces take {width} (one per actuated joint: "
+            f"Robot.with_actuators names them); give {name} a last axis of {width}"
+        )
+    shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
+    try:
+        jax.eval_shape(forces, shape(q), shape(qdot), shape(t), shape(u))
+    except (TypeError, ValueError, IndexError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise ValueError(
+            f"{name}: the forces Q(q, qdot, t, u) failed on an input row of {k} column(s): "
+            f"{type(e).__name__}: {first}; give {name} the width the forces index"
+        ) from None
+
+
 def check_states(q0, qdot0, *, names=("q0", "qdot0")):
     """``q0``/``q̇0`` as arrays of their common floating dtype, shape ``(..., n)`` with ``n ≥ 1``; returns
     ``(q0, qdot0, dtype)``. Non-finite concrete values are refused."""

@@ -20,6 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import (
     check_dt,
+    check_input_width,
     check_output_size,
     check_save_every,
     check_state,
@@ -349,8 +350,9 @@ def _check_controls(controls, steps: int, dtype):
     concrete. Returns ``(U, hold)``, ``hold = steps // K`` the steps each knot is held over."""
     try:
         U = jnp.asarray(controls)
-    except TypeError as e:
-        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {e}") from None
+    except (TypeError, ValueError) as e:  # ValueError: a ragged list
+        first = str(e).splitlines()[0]
+        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {first}") from None
     if not (jnp.issubdtype(U.dtype, jnp.floating) or jnp.issubdtype(U.dtype, jnp.integer)):
         raise ValueError(f"controls must be real numbers, got dtype {U.dtype}")
     if U.ndim < 2 or 0 in U.shape:
@@ -384,6 +386,8 @@ def _check_forces_input(problem: Problem, q, qdot, t, u) -> None:
             "the forces take an input (Q(q, qdot, t, u) and not Q(q, qdot, t)), but no controls= were given: "
             "pass controls=U, shape (K, k), knot j held over steps j·steps/K … (j+1)·steps/K − 1"
         )
+    if u is not None:
+        check_input_width(problem.forces, q, qdot, t, u)
 
 
 def _pad(x, B_pad: int):

@@ -15,14 +15,17 @@ With holonomic constraints the same holds in the coordinates ``δs`` of the cons
 from __future__ import annotations
 
 import functools
+import warnings
 from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._analysis import linearize
+from ._analysis import _linearization, _real, _state
+from ._checks import check_input_width
 from ._problem import HeldInput, forces_take_input, make_problem
-from ._pytree import combine, partition
+from ._pytree import combine, is_tracer, partition
 
 __all__ = ["state_space"]
 
@@ -50,13 +53,12 @@ def state_space(system: Callable, q_eq, qdot_eq=None, u_eq=None, t=0.0) -> tuple
     (``scipy.linalg.solve_continuous_are(A, B, Q, R)``).
     """
     problem = make_problem(system)
-    q = jnp.asarray(q_eq)
-    if not jnp.issubdtype(q.dtype, jnp.floating):
-        q = q.astype(jnp.result_type(float))
-    qdot = jnp.zeros_like(q) if qdot_eq is None else jnp.asarray(qdot_eq, dtype=q.dtype)
-    u = None if u_eq is None else jnp.atleast_1d(jnp.asarray(u_eq, dtype=q.dtype))
+    q, qdot = _state("state_space", q_eq, qdot_eq)
+    u = None if u_eq is None else jnp.atleast_1d(_real("state_space", "u_eq", u_eq).astype(q.dtype))
     if u is not None and u.ndim != 1:
         raise ValueError(f"state_space: u_eq must have shape (k,), got {u.shape}")
+    if u is not None and not is_tracer(u) and not np.all(np.isfinite(np.asarray(u))):
+        raise ValueError(f"state_space: u_eq must be finite, got {np.asarray(u)}")
     # asked with an input row (a placeholder without u_eq): forces that accept an input, optionally too, take it
     takes = forces_take_input(problem, q, qdot, t, jnp.zeros(1, q.dtype) if u is None else u)
     if takes and u is None:
@@ -71,8 +73,12 @@ def state_space(system: Callable, q_eq, qdot_eq=None, u_eq=None, t=0.0) -> tuple
             else "state_space: u_eq was given, but the forces take no input: they accept Q(q, qdot, t) only"
         )
     Q = problem.forces
+    if takes:
+        check_input_width(Q, q, qdot, jnp.asarray(t, q.dtype), u, name="u_eq")
     held = HeldInput(Q, u) if takes else Q
-    lin = linearize(problem.lagrangian, q, qdot, t, constraints=problem.constraints, forces=held)
+    lin, qddot = _linearization("state_space", problem.lagrangian, q, qdot, t, problem.constraints, held, drift=True)
+    if not is_tracer(qdot, qddot):
+        _warn_if_drifting(np.asarray(qdot), np.asarray(qddot), q.dtype)
     data, static = partition(Q if takes else None)
     return _assemble(data, lin.M, lin.C, lin.K, lin.basis, q, qdot, jnp.asarray(t, q.dtype), u, static=static)
 
@@ -91,3 +97,16 @@ def _assemble(data, M, Cv, K, T, q, qdot, t, u, *, static):
     A = jnp.block([[zero, eye], [-MinvK, -MinvC]])
     B = jnp.concatenate([jnp.zeros((d, Qu.shape[1]), q.dtype), MinvB])
     return A, B
+
+
+def _warn_if_drifting(qdot, qddot, dtype) -> None:
+    """Warn where the reference is not an equilibrium: ``(A, B)`` describe ``δẋ = A δx + B δu`` about the motion
+    through it, and the drift ``ẋ₀ = (q̇₀, q̈₀)`` itself is not in ``A x + B u``."""
+    tol = float(np.sqrt(jnp.finfo(dtype).eps))  # an equilibrium from jl.equilibria is one to far better than this
+    drift = max(float(np.max(np.abs(qdot), initial=0.0)), float(np.max(np.abs(qddot), initial=0.0)))
+    if not drift <= tol:  # NaN too
+        warnings.warn(
+            f"state_space: the reference is not an equilibrium (max |(q̇₀, q̈₀)| = {drift:.3g}): ẋ ≈ ẋ₀ + A δx + B δu, "
+            "and A, B leave the drift ẋ₀ out; use jl.equilibria (with the forces held at u_eq) for a rest point",
+            stacklevel=3,
+        )

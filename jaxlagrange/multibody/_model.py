@@ -359,6 +359,12 @@ class ActuatedJointForces:
     damping: Any
     actuated: tuple = dataclasses.field(metadata={"static": True})
 
+    @property
+    def input_width(self) -> int:
+        """``k``: the inputs a row of ``controls`` must have (checked by ``simulate``, ``sweep``, ``state_space``,
+        ``fit``; a ``(K, 1)`` input would otherwise broadcast onto every actuated joint)."""
+        return len(self.actuated)
+
     def __call__(self, q, qdot, t, u):
         Q = -jnp.asarray(self.damping, dtype=qdot.dtype) * qdot
         return Q.at[np.asarray(self.actuated, dtype=int)].add(jnp.asarray(u, dtype=qdot.dtype))
@@ -440,10 +446,15 @@ class Robot(System):
     def with_actuators(self, joints=None) -> Robot:
         """The same robot driven by ``simulate(..., controls=U)``: its forces become ``Q(q, q̇, t, u) = −d q̇ + S u``,
         ``u`` one input per joint named in ``joints`` (default: every coordinate, in ``coords`` order)."""
-        names = self.coords if joints is None else tuple(joints)
+        names = self.coords if joints is None else (joints,) if isinstance(joints, str) else tuple(joints)
         unknown = [j for j in names if j not in self.coords]
         if unknown:
             raise ValueError(f"with_actuators: no coordinate named {unknown}; the coordinates are {self.coords}")
+        if not names:
+            raise ValueError("with_actuators: joints is empty; a robot without actuators is the robot itself")
+        repeated = sorted({j for j in names if names.count(j) > 1})
+        if repeated:
+            raise ValueError(f"with_actuators: joints names {repeated} more than once; name each actuated joint once")
         index = tuple(self.coords.index(j) for j in names)
         return dataclasses.replace(self, forces=ActuatedJointForces(self.forces.damping, index))
 
