@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import secrets
 import zipfile
@@ -150,6 +151,50 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], None]) -> 
         _PENDING.discard(tmp)
 
 
+# A member may unpack to at most this many times its packed size once the archive is over _PLAIN_BYTES: np.savez
+# (save_trajectory) stores arrays as they are, np.savez_compressed shrinks float data a few times, and only a
+# crafted file (a 3 MB archive of 3.3 GB of zeros) goes beyond.
+_MAX_RATIO = 100
+_PLAIN_BYTES = 256 * 2**20
+
+
+class _Refused(ValueError):
+    """An archive refused by its headers (``_check_unpacked_size``): its message is already the whole story."""
+
+
+def _check_unpacked_size(path: str, what: str) -> None:
+    """Refuse an archive whose arrays would take more memory than is sensible, from the zip headers and each
+    member's ``.npy`` header alone (nothing is unpacked): the sizes the headers declare, and the size each array's
+    shape implies, which np.load would allocate before reading a byte of data."""
+    from ._checks import memory_limit
+
+    total = packed = 0
+    with zipfile.ZipFile(path) as archive:
+        for info in archive.infolist():
+            total, packed = total + info.file_size, packed + info.compress_size
+            if not info.filename.endswith(".npy"):
+                continue
+            with archive.open(info) as member:
+                version = np.lib.format.read_magic(member)
+                read_header = (
+                    np.lib.format.read_array_header_1_0 if version == (1, 0) else (np.lib.format.read_array_header_2_0)
+                )
+                shape, _, dtype = read_header(member)
+            claimed = math.prod(shape) * dtype.itemsize
+            if claimed > info.file_size:
+                raise _Refused(
+                    f"cannot read {what} {path!r}: truncated or corrupted ({info.filename} declares "
+                    f"{claimed} bytes of data and holds {info.file_size})"
+                )
+    limit = memory_limit()
+    if total > limit or (total > _PLAIN_BYTES and total > _MAX_RATIO * max(packed, 1)):
+        raise _Refused(
+            f"cannot read {what} {path!r}: its arrays unpack to {total / 2**20:.0f} MiB from {packed / 2**20:.1f} MiB"
+            f" in the file (at most {_MAX_RATIO}× beyond {_PLAIN_BYTES // 2**20} MiB, and at most "
+            f"{limit / 2**30:.1f} GiB, half the memory), which no trajectory written by jl.save_trajectory does"
+        )
+
+
 def read_arrays(path: str | os.PathLike, what: str = "trajectory file") -> dict[str, np.ndarray]:
     """Every array of the ``.npz`` archive ``path``, read without pickle.
 
@@ -170,8 +215,11 @@ def read_arrays(path: str | os.PathLike, what: str = "trajectory file") -> dict[
     if not magic.startswith(b"PK"):
         raise ValueError(f"cannot read {what} {path!r}: not an .npz archive")  # np.load would blame pickled data
     try:
+        _check_unpacked_size(path, what)
         with np.load(path, allow_pickle=False) as archive:
             return {name: archive[name] for name in archive.files}
+    except _Refused:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(f"cannot read {what} {path!r}: truncated or corrupted ({reason})") from None

@@ -118,3 +118,118 @@ def test_state_space_warns_that_the_drift_is_dropped_away_from_an_equilibrium():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         jl.state_space(ho, jnp.array([0.0]))  # at the equilibrium: no warning
+
+
+# --- bugs 11, 12 and the weak spots of the command line ----------------------------------------------------------
+
+
+def _cli(capsys, *argv):
+    from jaxlagrange.cli import main
+
+    rc = main([str(a) for a in argv])
+    return rc, *capsys.readouterr()
+
+
+def test_cli_refuses_two_outputs_in_one_file(capsys, tmp_path):
+    # --plot x.gif --animate x.gif: the animation overwrote the figure with exit status 0
+    rc, _, err = _cli(
+        capsys, "run", "plane_pendulum", "--steps", 10, "--plot", tmp_path / "x.gif", "--animate", tmp_path / "x.gif"
+    )
+    assert rc == 2 and "--plot and --animate both name" in err and err.count("\n") == 1
+    assert not (tmp_path / "x.gif").exists()
+
+
+def test_cli_refuses_a_parameter_given_twice(capsys):
+    # --param m=1 --param m=2 silently kept the last
+    rc, _, err = _cli(capsys, "run", "plane_pendulum", "--steps", 10, "--param", "l=1", "--param", "l=2")
+    assert rc == 2 and "l is given twice" in err
+
+
+def _every(steps):
+    from types import SimpleNamespace
+
+    from jaxlagrange.cli._options import save_every
+
+    return save_every(SimpleNamespace(steps=steps, save_every=None))
+
+
+def test_default_save_every_of_huge_and_prime_steps(capsys):
+    # 10**20 scanned for a divisor one by one, forever; it is past the int32 step counter, refused at once
+    from jaxlagrange.cli._options import CLIError
+
+    with pytest.raises(CLIError, match="--steps 100000000000000000000 is more than the 2147483646 steps"):
+        _every(10**20)
+    # a prime 10007 kept only its two ends (save_every 10007); now all 10008 states, the output still small
+    assert _every(10_007) == 1
+    # 3·10007: every 3rd step, 10008 states; 10⁴: every 10th, 1001 states (the divisor nearest above steps/1000)
+    assert _every(30_021) == 3 and _every(10_000) == 10
+    assert capsys.readouterr().err == ""
+    # the prime 10⁹+7 has no divisor that keeps a sensible number: its two ends, with a one-line warning
+    assert _every(1_000_000_007) == 1_000_000_007
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pass --save-every" in err
+
+
+def test_cache_warnings_are_one_line_once_and_heal_the_cache(capsys, tmp_path, monkeypatch, recwarn):
+    # JAX warns once per program for an unreadable entry (24–34 lines a run) and never replaces the entry
+    from jaxlagrange.cli._cache import cache_dir, one_cache_warning
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    (tmp_path / "jaxlagrange").mkdir()
+    bad = tmp_path / "jaxlagrange" / "jit__run-0123abcd-cache"
+    bad.write_bytes(b"garbage")
+    good = tmp_path / "jaxlagrange" / "jit__finish-4567-cache"
+    good.write_bytes(b"fine")
+    with one_cache_warning():
+        for name in ("jit__run", "jit_add", "jit__run"):
+            warnings.warn(
+                f"Error reading persistent compilation cache entry for '{name}': error: Error -3 while decompressing",
+                stacklevel=1,
+            )
+        warnings.warn("something else", stacklevel=1)
+    err = capsys.readouterr().err
+    assert err.count(f"the compile cache {cache_dir()} could not be used") == 1
+    # other warnings pass through, to whatever showed them before (here pytest's recorder)
+    assert "something else" in err or any("something else" in str(w.message) for w in recwarn)
+    assert not bad.exists() and good.exists()
+
+
+def test_fit_refuses_complex_data(capsys, tmp_path):
+    data = tmp_path / "c.npz"
+    np.savez(data, t=np.linspace(0, 1, 5), q=np.ones((5, 1)) * (1 + 1j))
+    rc, _, err = _cli(capsys, "fit", "plane_pendulum", "--data", data, "--fit", "l")
+    assert rc == 2 and "must be real numbers, not complex" in err
+
+
+def test_npz_inflation_is_refused_from_the_headers(tmp_path, monkeypatch):
+    # a small archive of zeros that unpacks hundreds of times larger (3 MB -> 3.3 GB RSS before) is refused before
+    # anything is unpacked; the thresholds are lowered so that the test archive stays small
+    import jaxlagrange._io as io
+
+    monkeypatch.setattr(io, "_PLAIN_BYTES", 2**20)
+    path = tmp_path / "bomb.npz"
+    np.savez_compressed(path, t=np.arange(3.0), q=np.zeros((3, 2**19)))  # 12 MiB of zeros in ~12 kB
+    with pytest.raises(ValueError, match=r"its arrays unpack to 12 MiB from 0\.0 MiB"):
+        io.read_arrays(path)
+    # a member whose .npy header claims more data than the member holds: np.load would allocate the claim first
+    import io as pyio
+    import zipfile
+
+    header = pyio.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (10**9,)})
+    with zipfile.ZipFile(tmp_path / "lie.npz", "w") as z:
+        z.writestr("q.npy", header.getvalue() + bytes(80))
+    with pytest.raises(ValueError, match="q.npy declares 8000000000 bytes of data and holds"):
+        io.read_arrays(tmp_path / "lie.npz")
+
+
+def test_fit_json_is_strict_json():
+    # an undetermined parameter's stderr and interval are infinite: json.dumps wrote Infinity, which strict
+    # parsers (JSON.parse, jq) reject; they are written as null
+    import json
+
+    from jaxlagrange.cli.fit import _strict
+
+    record = {"stderr": {"l": [float("inf")]}, "interval95": {"l": [[-float("inf"), float("nan")]]}, "loss": 0.5}
+    text = json.dumps(_strict(record), allow_nan=False)
+    assert json.loads(text) == {"stderr": {"l": [None]}, "interval95": {"l": [[None, None]]}, "loss": 0.5}

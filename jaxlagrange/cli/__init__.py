@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from contextlib import nullcontext
 
 # Only the signal module here: a Ctrl-C must end the command from its first moment, so main sets the handlers before
 # anything heavy imports (numpy, jax, the library; jaxlagrange/__init__.py is lazy for the same reason).
@@ -61,7 +62,7 @@ def _one_device_per_core(jax) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the command line with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
     with exit_on_signals():
-        from ._cache import enable_compile_cache
+        from ._cache import enable_compile_cache, one_cache_warning
         from ._load import user_error
         from ._options import CLIError
         from ._output import STDERR, error
@@ -77,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
 
             # The command is a program, not a library call: it computes in float64 unless asked not to. The scoped
             # context manager leaves the global configuration (and an in-process caller's setting) untouched.
-            with jax.enable_x64(not getattr(args, "float32", False)):
+            cached = argv is None and getattr(args, "compile_cache", True)
+            with jax.enable_x64(not getattr(args, "float32", False)), one_cache_warning() if cached else nullcontext():
                 return args.func(args)
         except CLIError as e:
             error(str(e))

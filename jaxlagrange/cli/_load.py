@@ -232,8 +232,11 @@ def load_data(path: str):
     t, q = np.asarray(traj.t), np.asarray(traj.q)
     if t.ndim != 1 or t.size < 2:
         raise CLIError(f"t in {path!r} must have shape (S,) with S >= 2 observation times, got shape {t.shape}")
-    if not (np.issubdtype(t.dtype, np.number) and np.issubdtype(q.dtype, np.number)):
+    real = [a for a in (t, q, traj.qdot) if a is not None]
+    if not all(np.issubdtype(np.asarray(a).dtype, np.number) for a in real):
         raise CLIError(f"t and q in {path!r} must be numbers, got {t.dtype} and {q.dtype}")
+    if any(np.iscomplexobj(a) for a in real):
+        raise CLIError(f"t, q and qdot in {path!r} must be real numbers, not complex (take their real part first)")
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise CLIError(f"the times t in {path!r} must be finite and strictly increasing")
     if q.ndim < 2 or q.shape[-2] != t.size:

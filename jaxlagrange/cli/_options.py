@@ -36,6 +36,18 @@ class Parser(argparse.ArgumentParser):
         raise CLIError(f"{message} (see '{self.prog} --help')")
 
 
+class ParamAction(argparse.Action):
+    """``--param NAME=VALUE``, repeatable, into a list; a NAME given twice is refused (it silently kept the last)."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        items = list(getattr(namespace, self.dest, None) or [])
+        name = value.partition("=")[0].strip()
+        earlier = [v for v in items if v.partition("=")[0].strip() == name]
+        if name and earlier:
+            raise argparse.ArgumentError(self, f"{name} is given twice ({earlier[0]!r} and {value!r}): give it once")
+        setattr(namespace, self.dest, [*items, value])
+
+
 def positive_float(text: str) -> float:
     value = finite_float(text)
     if not value > 0:
@@ -126,6 +138,20 @@ def output(kind: str):
     return check
 
 
+def distinct_files(args, *options: str) -> None:
+    """Refuse two of ``options`` (``"--plot"``, ``"--animate"``, ...) that name the same file: the second write
+    would replace the first with exit status 0, and an output would be lost."""
+    seen: dict[str, str] = {}
+    for option in options:
+        path = getattr(args, option.lstrip("-").replace("-", "_"), None)
+        if path is None:
+            continue
+        key = os.path.normcase(os.path.realpath(path))
+        if key in seen:
+            raise CLIError(f"{seen[key]} and {option} both name {path!r}: give each output its own file")
+        seen[key] = option
+
+
 def progress_options(p: argparse.ArgumentParser, default: bool | None, on: str, off: str) -> None:
     """``--progress`` / ``--no-progress`` (at most one), into ``args.progress``."""
     bar = p.add_mutually_exclusive_group()
@@ -139,7 +165,12 @@ def system_options() -> argparse.ArgumentParser:
 
     p = Parser(add_help=False)
     p.add_argument("system", metavar="SYSTEM", help="a catalog name ('jaxlagrange list') or path/to/file.py:factory")
-    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a parameter of the system (repeatable)")
+    p.add_argument(
+        "--param",
+        action=ParamAction,
+        metavar="NAME=VALUE",
+        help="set a parameter of the system (repeatable, once each)",
+    )
     p.add_argument("--q0", nargs="+", metavar="X", help="initial coordinates (n numbers, spaces or commas)")
     p.add_argument("--qdot0", nargs="+", metavar="V", help="initial velocities (n numbers)")
     p.add_argument("--dt", type=positive_float, default=DEFAULT_DT, help=f"time step (default {DEFAULT_DT:g})")
@@ -151,7 +182,8 @@ def system_options() -> argparse.ArgumentParser:
         type=positive_int,
         default=None,
         metavar="K",
-        help=f"keep every K-th state; must divide --steps (default: at most {MAX_SAVED} saved states)",
+        help=f"keep every K-th state; must divide --steps (default: at most {MAX_SAVED} saved states, up to "
+        f"{20 * MAX_SAVED} where --steps has no divisor that keeps {MAX_SAVED // 10} or more)",
     )
     p.add_argument("--float32", action="store_true", help="compute in float32 (default float64)")
     return p
@@ -186,13 +218,45 @@ def initial_state(system, args):
     return q0, qdot0
 
 
+def _divisors(n: int) -> list[int]:
+    """The divisors of ``n`` in increasing order, by trial division up to ``√n`` (``n ≤ 2³¹``: at most 46 341
+    trials, where the scan upwards for the next divisor took ``n / MAX_SAVED`` of them, forever for a huge n)."""
+    small, large, d = [], [], 1
+    while d * d <= n:
+        if n % d == 0:
+            small.append(d)
+            if d * d != n:
+                large.append(n // d)
+        d += 1
+    return small + large[::-1]
+
+
 def save_every(args) -> int:
-    """``--save-every``, or the smallest divisor of ``--steps`` that keeps at most ``MAX_SAVED`` states."""
+    """``--save-every``, or the smallest divisor of ``--steps`` that keeps at most ``MAX_SAVED`` states. When that
+    keeps fewer than a tenth of them (a prime ``--steps`` keeps 2), the largest divisor that keeps at most twenty
+    times as many is taken instead (a prime 10007 keeps all its states), and where there is none either a warning
+    says what to pass."""
+    from .._checks import MAX_STEPS
+    from ._output import warn
+
+    steps = args.steps
+    if steps > MAX_STEPS:
+        raise CLIError(f"--steps {steps} is more than the {MAX_STEPS} steps one run counts (int32); run fewer steps")
     if args.save_every is not None:
-        if args.steps % args.save_every:
-            raise CLIError(f"--save-every {args.save_every} must divide --steps {args.steps}")
+        if steps % args.save_every:
+            raise CLIError(f"--save-every {args.save_every} must divide --steps {steps}")
         return args.save_every
-    k = max(1, -(-args.steps // MAX_SAVED))
-    while args.steps % k:
-        k += 1
+    divisors = _divisors(steps)
+    k0 = -(-steps // MAX_SAVED)
+    k = next(d for d in divisors if d >= k0)
+    if k == 1 or steps // k >= MAX_SAVED // 10:
+        return k
+    below = [d for d in divisors if d < k0 and steps // d <= 20 * MAX_SAVED]
+    if below:
+        return below[-1]
+    warn(
+        f"--steps {steps} has no divisor that keeps between {MAX_SAVED // 10} and {20 * MAX_SAVED} states: keeping "
+        f"{steps // k + 1} (one every {k} steps); pass --save-every K (a divisor of --steps) or a --steps with small "
+        f"factors, e.g. {steps - steps % MAX_SAVED or MAX_SAVED}"
+    )
     return k

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import math
 import os
 import time
 import warnings
@@ -15,7 +16,7 @@ from .._integrators import METHODS
 from .._shooting import grid_indices as _grid_indices
 from .._shooting import window_plan as _windows
 from ._load import Source, build, check_param_name, convert, load_data, resolve_system, signature, split_param
-from ._options import CLIError, output, positive_float, positive_int, progress_options
+from ._options import CLIError, ParamAction, distinct_files, output, positive_float, positive_int, progress_options
 from ._output import STDERR, say, shown, warn, write
 
 
@@ -44,7 +45,7 @@ def register(sub, common) -> None:
     )  # fmt: skip
     p.add_argument(
         "--param",
-        action="append",
+        action=ParamAction,
         metavar="NAME=VALUE",
         help="a parameter's value: fixed, or the start of a fitted one",
     )
@@ -73,7 +74,8 @@ def register(sub, common) -> None:
     )  # fmt: skip
     p.add_argument(
         "--out", type=output("json"), metavar="FILE.json",
-        help="write the fitted and starting values, the loss history and the settings",
+        help="write the fitted and starting values, the loss history and the settings (strict JSON: an infinite "
+        "or NaN number, such as the standard error of an undetermined parameter, is written as null)",
     )  # fmt: skip
     p.add_argument(
         "--plot", type=output("figure"), metavar="FILE.png",
@@ -198,6 +200,7 @@ def main(args) -> int:
 
     import jaxlagrange as jl
 
+    distinct_files(args, "--data", "--out", "--plot")
     source = resolve_system(args.system)
     names, start, fixed = _fit_parameters(args, source)
     traj, meta = load_data(args.data)
@@ -297,7 +300,7 @@ def main(args) -> int:
             "converged": bool(res.converged), "convergence": res.convergence._asdict(), "dof": res.dof,
             "version": jl.__version__,
         }  # fmt: skip
-        text = json.dumps(record, indent=2, allow_nan=True) + "\n"
+        text = json.dumps(_strict(record), indent=2, allow_nan=False) + "\n"
         write(args.out, lambda: atomic_write(args.out, lambda f: f.write(text.encode())))
     if args.plot:
         from .._plot import plot_fit
@@ -309,6 +312,18 @@ def main(args) -> int:
         title = f"{this}: fit of {', '.join(names)} to {os.path.basename(args.data)}"
         write(args.plot, lambda: plot_fit(base, traj, q_fit, res, args.plot, title=title))
     return 0
+
+
+def _strict(value):
+    """``value`` with every non-finite float replaced by ``null``: strict JSON has no ``Infinity`` or ``NaN`` (an
+    undetermined parameter's standard error and interval are infinite), and ``fit.json`` must parse anywhere."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _table(names, start, fitted, res, in_file: dict) -> None:

@@ -16,7 +16,7 @@ from .._plot import _coord_names
 from .._progress import AbstractProgressMeter, NoProgressMeter, TqdmProgressMeter
 from ._load import build, parse_params, resolve_system
 from ._options import CLIError, nonneg_float, nonneg_int, output, positive_int, progress_options, save_every
-from ._options import size_message
+from ._options import distinct_files, size_message
 from ._options import initial_state as initial_state_of
 from ._output import STDERR, indices, metadata, say, shown, vector, warn, write
 
@@ -92,6 +92,7 @@ def main(args) -> int:
 
     import jaxlagrange as jl
 
+    distinct_files(args, "--out", "--plot", "--animate")
     source = resolve_system(args.system)
     every = save_every(args)
     system = build(source, parse_params(args.param, source))
