@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from . import _neural as neural  # noqa: F401 (the namespace jl.neural: see __all__)
     from . import multibody as multibody
+    from . import systems as systems
     from ._analysis import Equilibria as Equilibria
     from ._analysis import Linearization as Linearization
     from ._analysis import equilibria as equilibria
@@ -75,6 +76,7 @@ if TYPE_CHECKING:
 _SUBMODULES = {
     "neural": "._neural",
     "multibody": ".multibody",
+    "systems": ".systems",
 }
 # public name -> the module that defines it, under the same name
 _NAMES = {
@@ -148,4 +150,6 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__, "__version__"})
+    # the public names and the module's own dunders: not the helpers of this file (TYPE_CHECKING, annotations,
+    # importlib) nor the private modules that importing a name has attached
+    return sorted({*__all__, "__version__", *(k for k in globals() if k.startswith("__") and k.endswith("__"))})

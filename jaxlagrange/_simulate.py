@@ -328,6 +328,9 @@ def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
         return save_from.step, (steps - save_from.step) // int(save_every)
     if is_tracer(save_from, t0, dt):
         raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
+    if isinstance(save_from, (str, bytes, bool, np.bool_)):
+        # float('0.5') and float(True) would pass: a time is a number, and a switch is not a time
+        raise ValueError(f"save_from must be a time (a real number), got {save_from!r} ({type(save_from).__name__})")
     try:
         ts = float(save_from)
     except (TypeError, ValueError):

@@ -233,3 +233,29 @@ def test_fit_json_is_strict_json():
     record = {"stderr": {"l": [float("inf")]}, "interval95": {"l": [[-float("inf"), float("nan")]]}, "loss": 0.5}
     text = json.dumps(_strict(record), allow_nan=False)
     assert json.loads(text) == {"stderr": {"l": [None]}, "interval95": {"l": [[None, None]]}, "loss": 0.5}
+
+
+# --- save_from, the lazy namespace -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("save_from", ["0.5", True, np.bool_(True), b"1"])
+def test_save_from_refuses_strings_and_switches(save_from):
+    # float('0.5') and float(True) made them times 0.5 and 1.0
+    with pytest.raises(ValueError, match="^save_from must be a time"):
+        jl.simulate(ho, jnp.ones(1), jnp.zeros(1), dt=0.1, steps=10, save_from=save_from)
+
+
+def test_jl_systems_resolves_lazily_like_multibody():
+    # jl.systems was an AttributeError ("Did you mean: System?") until jaxlagrange.systems was imported: the
+    # package's __getattr__ (what a fresh `jl.systems` reaches) now resolves it as it does jl.multibody
+    import jaxlagrange.systems as systems
+
+    assert jl.__getattr__("systems") is systems and callable(jl.systems.catalog)
+    assert "systems" in jl.__all__
+
+
+def test_dir_lists_only_public_names():
+    names = set(dir(jl))
+    assert {"TYPE_CHECKING", "annotations", "importlib"}.isdisjoint(names)
+    assert {"simulate", "systems", "multibody", "__version__"} <= names
+    assert not [n for n in names if n.startswith("_") and not n.startswith("__")]
