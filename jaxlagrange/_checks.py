@@ -21,7 +21,7 @@ import numpy as np
 
 from ._constraints import constraint_terms, constraint_tolerance, stacked_terms
 from ._dynamics import mass
-from ._problem import Problem, call_forces
+from ._problem import Problem, call_forces, remembered, structure_key
 from ._pytree import combine, is_tracer, partition
 
 
@@ -113,6 +113,12 @@ def input_width(forces) -> int | None:
     return None if width is None else int(width)
 
 
+def _trial(f, *args) -> bool:
+    """``True`` once ``f`` traces on arguments shaped like ``args`` (``jax.eval_shape``: nothing runs)."""
+    jax.eval_shape(f, *(jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in args))
+    return True
+
+
 def check_input_width(forces, q, qdot, t, u, *, name: str = "controls") -> None:
     """Refuse an input row ``u (k,)`` that forces ``Q(q, q̇, t, u)`` cannot take, before anything runs: a width other
     than the one they declare (``input_width``), or one their trial trace (``jax.eval_shape``) fails on. Without
@@ -126,9 +132,9 @@ def check_input_width(forces, q, qdot, t, u, *, name: str = "controls") -> None:
             f"{name} has {k} input column(s), but the forces take {width} (one per actuated joint: "
             f"Robot.with_actuators names them); give {name} a last axis of {width}"
         )
-    shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
     try:
-        jax.eval_shape(forces, shape(q), shape(qdot), shape(t), shape(u))
+        # remembered once it traces: a structure that fails is traced (and refused) on every call
+        remembered("input_width", structure_key(forces, q, qdot, t, u), lambda: _trial(forces, q, qdot, t, u))
     except (TypeError, ValueError, IndexError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(
@@ -216,7 +222,12 @@ def _part(data, q, qdot, t, *, static, part):
 
 
 def check_structure(problem: Problem, q, qdot, t) -> int:
-    """Shapes of ``L``, ``C``, ``Q``, ``D`` at one state ``(n,)``; returns the number of constraint rows ``m``."""
+    """Shapes of ``L``, ``C``, ``Q``, ``D`` at one state ``(n,)``; returns the number of constraint rows ``m``.
+    Remembered per structure once it passes (``_problem.remembered``): the traces cost about 1 ms a call."""
+    return remembered("structure", structure_key(problem, q, qdot, t), lambda: _check_structure(problem, q, qdot, t))
+
+
+def _check_structure(problem: Problem, q, qdot, t) -> int:
     n = q.shape[-1]
     data, static = partition(problem)
 

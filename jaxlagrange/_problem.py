@@ -37,6 +37,7 @@ import jax
 import jax.extend.core
 import jax.numpy as jnp
 
+from ._pytree import partition
 from ._route import entries_fit, fits_entries_size
 from ._system import System
 
@@ -94,6 +95,40 @@ def with_input(problem: Problem, u) -> Problem:
     return problem.replace(forces=HeldInput(problem.forces, u))
 
 
+# What a trial trace found out about a program's structure (program_facts, _takes_input), by the key the compiled
+# programs are cached under: a trace of L costs 5–15 ms, most of an eager simulate call on a small system, and the
+# answer is the same for every call with the same structure. Bounded: cleared when full.
+_FACTS: dict = {}
+_FACTS_MAX = 1024
+
+
+def structure_key(tree, *arrays):
+    """A hashable key for ``tree`` and the shapes and dtypes of ``arrays``: ``tree``'s static part (its treedef,
+    functions and ints, as ``_pytree.partition`` gives it: what the jit caches key on) with its data leaves'
+    shapes and dtypes. Two trees with the same key trace to the same program: a closure over a different Python
+    value is a different function object, hence a different key. ``None`` where something static is unhashable."""
+    data, static = partition(tree)
+    avals = tuple(None if x is None else (jnp.shape(x), jnp.result_type(x)) for x in data)
+    key = (static, avals, tuple(None if a is None else (jnp.shape(a), jnp.result_type(a)) for a in arrays))
+    try:
+        hash(key)
+    except TypeError:
+        return None
+    return key
+
+
+def remembered(kind: str, key, compute):
+    """``compute()``, remembered under ``(kind, key)`` (``key`` from ``structure_key``; ``None``: not remembered)."""
+    if key is None:
+        return compute()
+    key = (kind, key)
+    if key not in _FACTS:
+        if len(_FACTS) >= _FACTS_MAX:
+            _FACTS.clear()
+        _FACTS[key] = compute()
+    return _FACTS[key]
+
+
 def _traces(f, *args) -> bool:
     """Whether ``f`` accepts these arguments: a ``TypeError`` is a call with the wrong arguments; any other error
     comes from inside ``f`` (a placeholder input of the wrong size, say), after the call itself was accepted."""
@@ -116,6 +151,10 @@ def forces_take_input(problem: Problem, q, qdot, t, u) -> bool | None:
 
 
 def _takes_input(Q: Callable, q, qdot, t, u) -> bool:
+    return remembered("takes_input", structure_key(Q, q, qdot, u), lambda: _trial_signature(Q, q, qdot, t, u))
+
+
+def _trial_signature(Q: Callable, q, qdot, t, u) -> bool:
     shape = lambda x: jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x))  # noqa: E731
     q, qdot = shape(q), shape(qdot)
     t = jax.ShapeDtypeStruct((), q.dtype)
@@ -224,6 +263,10 @@ def program_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]
     if not fits_entries_size(q.shape[-1]) or structured_terms(problem.lagrangian) is not None:
         return None, False, False  # the array route (own terms: nothing for the entry route to fuse)
     t = as_time(t, q)
+    return remembered("program_facts", structure_key(problem, q, qdot, t), lambda: _traced_facts(problem, q, qdot, t))
+
+
+def _traced_facts(problem: Problem, q, qdot, t) -> tuple[int | None, bool, bool]:
     jaxpr = jax.make_jaxpr(problem.lagrangian)(q, qdot, t).jaxpr
     prims = _primitives(jaxpr)
     if problem.forces is not None:

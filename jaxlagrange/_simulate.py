@@ -330,7 +330,8 @@ def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
         raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
     if isinstance(save_from, (str, bytes, bool, np.bool_)):
         # float('0.5') and float(True) would pass: a time is a number, and a switch is not a time
-        raise ValueError(f"save_from must be a time (a real number), got {save_from!r} ({type(save_from).__name__})")
+        kind = type(save_from).__name__
+        raise ValueError(f"save_from must be a finite real number (a time), got {save_from!r} ({kind})")
     try:
         ts = float(save_from)
     except (TypeError, ValueError):
@@ -472,8 +473,10 @@ def simulate(
         step and every substep of a variational step sees the same ``u`` (a zero-order hold, as a DAC does, and
         RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
-        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
-        ``U`` in reverse and forward mode, with the same checkpointed memory bound.
+        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``; so must ``k``, where
+        the forces declare their width (``input_width``: a robot's after ``with_actuators``) and where their trial
+        trace on the first row fails. Differentiable in ``U`` in reverse and forward mode, with the same
+        checkpointed memory bound.
       save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
         ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
@@ -522,16 +525,21 @@ def simulate(
     qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
-    u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
-    _check_forces_input(problem, qf[0], vf[0], t0, u_row)
-    m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    # one state and one input row for the checks and the route, which only trace them (their shapes and dtypes
+    # matter, not their values): NumPy zeros where nothing is traced, as an eager slice costs a dispatch each
+    q_row, v_row, u_row = (
+        None if x is None else x.reshape(-1, x.shape[-1])[0] if is_tracer(x) else np.zeros(x.shape[-1:], x.dtype)
+        for x in (qf, vf, U)
+    )
+    _check_forces_input(problem, q_row, v_row, t0, u_row)
+    m = check_structure(problem if U is None else with_input(problem, u_row), q_row, v_row, t0)
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt, U)
     batched = is_batched(qf, vf, t0, dt, problem, U)
     mesh = _batch_mesh(B, devices, traced)
-    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), q_row, v_row, t0)
     workload = functools.partial(
         _route.Workload,
         batch=-(-B // (1 if mesh is None else mesh.size)),
@@ -580,9 +588,9 @@ def simulate(
 
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
-    failed = jnp.full((B_run,), -1, jnp.int32)
-    k = jnp.zeros((), jnp.int32)
-    qs, vs = [qf[:, None]], [vf[:, None]]
+    failed = np.full((B_run,), -1, np.int32)  # NumPy: no dispatch until the first jitted call takes them
+    k = np.zeros((), np.int32)
+    qs, vs = [jnp.expand_dims(qf, 1)], [jnp.expand_dims(vf, 1)]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
     try:
         if first:

@@ -241,7 +241,7 @@ def test_fit_json_is_strict_json():
 @pytest.mark.parametrize("save_from", ["0.5", True, np.bool_(True), b"1"])
 def test_save_from_refuses_strings_and_switches(save_from):
     # float('0.5') and float(True) made them times 0.5 and 1.0
-    with pytest.raises(ValueError, match="^save_from must be a time"):
+    with pytest.raises(ValueError, match="^save_from must be a finite real number"):
         jl.simulate(ho, jnp.ones(1), jnp.zeros(1), dt=0.1, steps=10, save_from=save_from)
 
 
@@ -259,3 +259,42 @@ def test_dir_lists_only_public_names():
     assert {"TYPE_CHECKING", "annotations", "importlib"}.isdisjoint(names)
     assert {"simulate", "systems", "multibody", "__version__"} <= names
     assert not [n for n in names if n.startswith("_") and not n.startswith("__")]
+
+
+# --- the cost of an eager simulate ------------------------------------------------------------------------------
+
+
+def test_a_second_eager_simulate_does_not_trace_the_lagrangian_again():
+    # program_facts traced L on every call to choose the route (13–29 ms of an eager call on a small system): the
+    # facts are now kept per structure, as the compiled program is, so a second call with the same L and shapes
+    # runs without calling L from Python at all (benchmarks/bench_eager.py times what is left)
+    traces = []
+
+    def counted(q, v, t):
+        traces.append(1)
+        return ho(q, v, t)
+
+    run = lambda: jl.simulate(counted, jnp.ones(2), jnp.zeros(2), dt=0.1, steps=4)  # noqa: E731
+    first = run()
+    before = len(traces)
+    second = run()
+    assert len(traces) == before
+    np.testing.assert_array_equal(first.q, second.q)
+    # with controls too (the held input is part of the structure)
+    system = jl.System(counted, forces=lambda q, v, t, u: u)
+    jl.simulate(system, jnp.ones(2), jnp.zeros(2), dt=0.1, steps=4, controls=jnp.zeros((2, 2)))
+    before = len(traces)
+    jl.simulate(system, jnp.ones(2), jnp.zeros(2), dt=0.1, steps=4, controls=jnp.ones((2, 2)))
+    assert len(traces) == before
+
+
+def test_program_facts_are_kept_per_closure_not_per_code():
+    # two closures of one function over different Python values are different programs: their facts must differ
+    from jaxlagrange._problem import make_problem, program_facts
+
+    def make(trig):
+        return lambda q, v, t: 0.5 * v @ v - (jnp.cos(q[0]) if trig else 0.5 * q @ q)
+
+    q = np.zeros(2)
+    facts = [program_facts(make_problem(make(trig)), q, q, 0.0) for trig in (False, True, False)]
+    assert [f[1] for f in facts] == [False, True, False]
