@@ -79,6 +79,7 @@ nav:
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
       - Devices: concepts/devices.md
+      - Inputs, outputs and models: concepts/inputs-outputs.md
   - API reference:
       - Dynamics: api/dynamics.md
       - Constraints: api/constraints.md
