@@ -7,7 +7,8 @@ Two figures, for the seed's double pendulum (n = 2) and 20 RK4 steps, after one 
 - ``eager``: ``jl.simulate(L, q0, qdot0, dt=..., steps=...)`` called from Python, until its result is ready;
 - ``compiled``: the same call inside one ``jax.jit`` (checks, route decision and tracing all done once).
 
-The overhead is their difference (median of ``--repeats`` calls); the target is at most 2 ms.
+The overhead is their difference (median, and 10th percentile, of ``--repeats`` calls); the target is at most
+2 ms.
 
     python benchmarks/bench_eager.py [--repeats 200]
 """
@@ -33,13 +34,15 @@ import jaxlagrange as jl  # noqa: E402
 STEPS, DT = 20, 1e-3
 
 
-def _median_ms(f, repeats: int) -> float:
+def _times_ms(f, repeats: int) -> tuple[float, float]:
+    """The median and the 10th percentile of ``repeats`` calls, in ms: on a shared machine the median moves with
+    the other processes' bursts, the low percentile much less."""
     times = []
     for _ in range(repeats):
         tic = time.perf_counter()
         jax.block_until_ready(f())
         times.append(time.perf_counter() - tic)
-    return 1e3 * statistics.median(times)
+    return 1e3 * statistics.median(times), 1e3 * statistics.quantiles(times, n=10)[0]
 
 
 def measure(repeats: int = 200, controls: bool = False) -> dict[str, float]:
@@ -54,9 +57,8 @@ def measure(repeats: int = 200, controls: bool = False) -> dict[str, float]:
     for _ in range(3):  # the first calls compile (and fill the caches)
         jax.block_until_ready(eager())
         jax.block_until_ready(compiled(q0, v0))
-    e = _median_ms(eager, repeats)
-    c = _median_ms(lambda: compiled(q0, v0), repeats)
-    return {"eager_ms": e, "compiled_ms": c, "overhead_ms": e - c}
+    (e, e10), (c, c10) = _times_ms(eager, repeats), _times_ms(lambda: compiled(q0, v0), repeats)
+    return {"eager_ms": e, "compiled_ms": c, "overhead_ms": e - c, "overhead_p10_ms": e10 - c10}
 
 
 def main() -> None:
@@ -69,7 +71,8 @@ def main() -> None:
         what = "with controls=" if controls else "no input"
         print(
             f"eager simulate, double pendulum, {STEPS} RK4 steps, {what}: {r['eager_ms']:.2f} ms per call, compiled "
-            f"{r['compiled_ms']:.2f} ms: overhead {r['overhead_ms']:.2f} ms (target <= 2 ms; load {load:.1f})"
+            f"{r['compiled_ms']:.2f} ms: overhead {r['overhead_ms']:.2f} ms (10th percentile "
+            f"{r['overhead_p10_ms']:.2f} ms; target <= 2 ms; load {load:.1f})"
         )
 
 
