@@ -16,6 +16,7 @@ import math
 import os
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
@@ -113,18 +114,62 @@ def input_width(forces) -> int | None:
     return None if width is None else int(width)
 
 
-def _trial(f, *args) -> bool:
-    """``True`` once ``f`` traces on arguments shaped like ``args`` (``jax.eval_shape``: nothing runs)."""
-    jax.eval_shape(f, *(jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in args))
-    return True
+# Operations through which an output element still is the input column of the same index (the row itself):
+# ``u.astype(...)``, ``-u``, ``2 * u`` keep it, so that ``u[0]`` after them still reads column 0 alone.
+_ROW_KEEPING = {"convert_element_type", "neg", "copy", "copy_p", "mul", "div", "add", "sub"}
+
+
+def _columns_read(jaxpr, k: int) -> frozenset:
+    """The columns of the input row ``u`` (``jaxpr``'s fourth argument) that its outputs can depend on: a walk of
+    the program that follows ``u`` through static slices (``u[0]``, ``u[:2]``), and through every other operation
+    as a dependence on all the columns its operands depend on (a matrix product, a gather, a call: all of them),
+    so it never misses a column the forces read."""
+    every = frozenset(range(k))
+    row = jaxpr.invars[3]
+    cols: dict = {}  # variable -> frozenset of columns; the row itself (and its elementwise images) is ``row``
+    rows = {row}
+
+    def of(v) -> frozenset:
+        if isinstance(v, jax.extend.core.Literal):
+            return frozenset()
+        return every if v in rows else cols.get(v, frozenset())
+
+    for eqn in jaxpr.eqns:
+        name, ins = eqn.primitive.name, eqn.invars
+        row_in = [v for v in ins if not isinstance(v, jax.extend.core.Literal) and v in rows]
+        if name == "slice" and row_in and len(eqn.params["start_indices"]) == 1:
+            (start,), (stop,) = eqn.params["start_indices"], eqn.params["limit_indices"]
+            stride = (eqn.params.get("strides") or (1,))[0]
+            out = frozenset(range(start, stop, stride))
+        elif (
+            name in _ROW_KEEPING
+            and len(row_in) == 1
+            and eqn.outvars[0].aval.shape == (k,)
+            and all(v is row_in[0] or not of(v) and getattr(v.aval, "shape", ()) == () for v in ins)
+        ):
+            rows.update(eqn.outvars)
+            continue
+        else:
+            out = frozenset().union(*(of(v) for v in ins))
+        for o in eqn.outvars:
+            cols[o] = out
+    return frozenset().union(*(of(v) for v in jaxpr.outvars))
+
+
+def _trial(f, q, qdot, t, u) -> frozenset:
+    """The columns of ``u`` that ``f(q, q̇, t, u)`` reads (``_columns_read``), from a trace on arguments shaped like
+    these (``jax.make_jaxpr``: nothing runs); raises what the trace raises."""
+    shapes = (jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in (q, qdot, t, u))
+    return _columns_read(jax.make_jaxpr(f)(*shapes).jaxpr, int(jnp.shape(u)[-1]))
 
 
 def check_input_width(forces, q, qdot, t, u, *, name: str = "controls") -> None:
     """Refuse an input row ``u (k,)`` that forces ``Q(q, q̇, t, u)`` cannot take, before anything runs: a width other
-    than the one they declare (``input_width``), or one their trial trace (``jax.eval_shape``) fails on. Without
-    the first, JAX broadcasts a ``(1,)`` row onto every actuated joint; without the second, a too-wide row ends in a
-    raw broadcasting error from inside the forces. ``name`` is the argument that gave ``u`` (``controls``,
-    ``u_eq``); ``simulate``, ``sweep``, ``state_space`` and ``fit`` all call this."""
+    than the one they declare (``input_width``), one their trial trace fails on, or one with columns they never
+    read (``Q = B u[:1]`` given two columns). Without the first, JAX broadcasts a ``(1,)`` row onto every actuated
+    joint; without the second, a too-wide row ends in a raw broadcasting error from inside the forces; without the
+    third, an extra column is silently ignored. ``name`` is the argument that gave ``u`` (``controls``, ``u_eq``);
+    ``simulate``, ``sweep``, ``state_space`` and ``fit`` all call this."""
     k = int(jnp.shape(u)[-1])
     width = input_width(forces)
     if width is not None and k != width:
@@ -134,13 +179,20 @@ def check_input_width(forces, q, qdot, t, u, *, name: str = "controls") -> None:
         )
     try:
         # remembered once it traces: a structure that fails is traced (and refused) on every call
-        remembered("input_width", structure_key(forces, q, qdot, t, u), lambda: _trial(forces, q, qdot, t, u))
+        read = remembered("input_width", structure_key(forces, q, qdot, t, u), lambda: _trial(forces, q, qdot, t, u))
     except (TypeError, ValueError, IndexError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise ValueError(
             f"{name}: the forces Q(q, qdot, t, u) failed on an input row of {k} column(s): "
             f"{type(e).__name__}: {first}; give {name} the width the forces index"
         ) from None
+    # a force that reads no column at all is left alone (an input accepted and ignored on purpose)
+    if read and len(read) < k:
+        unread = sorted(set(range(k)) - read)
+        raise ValueError(
+            f"{name} has {k} input column(s), but the forces Q(q, qdot, t, u) never read column(s) {unread}: "
+            f"drop them from {name} (its last axis is the forces' input row)"
+        )
 
 
 def check_states(q0, qdot0, *, names=("q0", "qdot0")):

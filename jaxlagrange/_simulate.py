@@ -474,8 +474,8 @@ def simulate(
         RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
         by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``; so must ``k``, where
-        the forces declare their width (``input_width``: a robot's after ``with_actuators``) and where their trial
-        trace on the first row fails. Differentiable in ``U`` in reverse and forward mode, with the same
+        the forces declare their width (``input_width``: a robot's after ``with_actuators``), and no column may be
+        one their trial trace on the first row fails on or never reads. Differentiable in ``U`` in reverse and forward mode, with the same
         checkpointed memory bound.
       save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
         ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode

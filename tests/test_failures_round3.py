@@ -298,3 +298,14 @@ def test_program_facts_are_kept_per_closure_not_per_code():
     q = np.zeros(2)
     facts = [program_facts(make_problem(make(trig)), q, q, 0.0) for trig in (False, True, False)]
     assert [f[1] for f in facts] == [False, True, False]
+
+
+def test_controls_with_columns_the_forces_never_read_are_refused():
+    # Q = (u₀, 0) given three columns: u₁ and u₂ were silently ignored; the walk of the forces' program finds
+    # which columns reach the output (a matrix product reads every column, a static index one)
+    system = jl.System(ho, forces=lambda q, v, t, u: jnp.array([u[0], 0.0]))
+    with pytest.raises(ValueError, match=r"^controls has 3 input column\(s\), but .* never read column\(s\) \[1, 2\]"):
+        jl.simulate(system, jnp.ones(2), jnp.zeros(2), dt=0.1, steps=4, controls=jnp.ones((2, 3)))
+    # the same forces with one column run, and equal the closed form of ẍ = −x + u, x(0) = 1, u = 1: x(t) = 1
+    traj = jl.simulate(system, jnp.ones(2), jnp.zeros(2), dt=0.1, steps=4, controls=jnp.ones((2, 1)))
+    np.testing.assert_allclose(traj.q[-1, 0], 1.0, atol=1e-12)
