@@ -474,9 +474,9 @@ def simulate(
         RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
         by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``; so must ``k``, where
-        the forces declare their width (``input_width``: a robot's after ``with_actuators``), and no column may be
-        one their trial trace on the first row fails on or never reads. Differentiable in ``U`` in reverse and forward mode, with the same
-        checkpointed memory bound.
+        the forces declare their width (``input_width``: a robot's after ``with_actuators``), and ``U`` may have no
+        column that the forces' trial trace on the first row fails on or never reads. Differentiable in ``U`` in
+        reverse and forward mode, with the same checkpointed memory bound.
       save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
         ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
@@ -485,10 +485,10 @@ def simulate(
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-        failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
-        in the dtype of ``q0``/``qdot0``. A trajectory whose state went non-finite, whose implicit step did not
-        converge or whose constraints drifted off tolerance has ``ok = False``; ``jl.raise_if_failed(traj)`` turns
-        that into an error.
+        failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``:
+        ``(steps − k_s) // save_every + 1``), in the dtype of ``q0``/``qdot0``. A trajectory whose state went
+        non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
+        ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
