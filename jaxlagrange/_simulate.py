@@ -20,6 +20,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import (
     check_dt,
+    check_input_width,
     check_output_size,
     check_save_every,
     check_state,
@@ -327,6 +328,10 @@ def save_grid(save_from, t0, dt, steps: int, save_every) -> tuple[int, int]:
         return save_from.step, (steps - save_from.step) // int(save_every)
     if is_tracer(save_from, t0, dt):
         raise ValueError("save_from needs concrete save_from, t0 and dt (it decides how many states are stored)")
+    if isinstance(save_from, (str, bytes, bool, np.bool_)):
+        # float('0.5') and float(True) would pass: a time is a number, and a switch is not a time
+        kind = type(save_from).__name__
+        raise ValueError(f"save_from must be a finite real number (a time), got {save_from!r} ({kind})")
     try:
         ts = float(save_from)
     except (TypeError, ValueError):
@@ -349,8 +354,9 @@ def _check_controls(controls, steps: int, dtype):
     concrete. Returns ``(U, hold)``, ``hold = steps // K`` the steps each knot is held over."""
     try:
         U = jnp.asarray(controls)
-    except TypeError as e:
-        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {e}") from None
+    except (TypeError, ValueError) as e:  # ValueError: a ragged list
+        first = str(e).splitlines()[0]
+        raise ValueError(f"controls must be an array of numbers of shape (K, k) or (..., K, k): {first}") from None
     if not (jnp.issubdtype(U.dtype, jnp.floating) or jnp.issubdtype(U.dtype, jnp.integer)):
         raise ValueError(f"controls must be real numbers, got dtype {U.dtype}")
     if U.ndim < 2 or 0 in U.shape:
@@ -384,6 +390,8 @@ def _check_forces_input(problem: Problem, q, qdot, t, u) -> None:
             "the forces take an input (Q(q, qdot, t, u) and not Q(q, qdot, t)), but no controls= were given: "
             "pass controls=U, shape (K, k), knot j held over steps j·steps/K … (j+1)·steps/K − 1"
         )
+    if u is not None:
+        check_input_width(problem.forces, q, qdot, t, u)
 
 
 def _pad(x, B_pad: int):
@@ -465,8 +473,10 @@ def simulate(
         step and every substep of a variational step sees the same ``u`` (a zero-order hold, as a DAC does, and
         RK4 keeps its order on each interval). The forces then take the input, ``Q(q, qdot, t, u) -> (n,)``; a
         System's forces may have either signature, and the one that traces with the shapes given (a trial trace
-        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``. Differentiable in
-        ``U`` in reverse and forward mode, with the same checkpointed memory bound.
+        by ``jax.eval_shape``) must match whether ``controls`` is passed, else ``ValueError``; so must ``k``, where
+        the forces declare their width (``input_width``: a robot's after ``with_actuators``), and ``U`` may have no
+        column that the forces' trial trace on the first row fails on or never reads. Differentiable in ``U`` in
+        reverse and forward mode, with the same checkpointed memory bound.
       save_from: a time ``t_s``: nothing before it is stored. The steps up to the first grid time
         ``t0 + k dt ≥ t_s`` run in a loop without outputs (the transient costs no memory, also in reverse mode
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
@@ -475,10 +485,10 @@ def simulate(
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
-      failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``: ``(steps − k_s) // save_every + 1``),
-      in the dtype of ``q0``/``qdot0``. A trajectory whose
-      state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
-      ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
+        failed_at (...))``, ``S = steps // save_every + 1`` (with ``save_from``:
+        ``(steps − k_s) // save_every + 1``), in the dtype of ``q0``/``qdot0``. A trajectory whose state went
+        non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
+        ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
@@ -515,16 +525,21 @@ def simulate(
     qf, vf = q0.reshape(B, n), qdot0.reshape(B, n)
     t0 = jnp.asarray(t0, dtype)
     dt = jnp.asarray(dt, dtype)
-    u_row = None if U is None else U.reshape(-1, U.shape[-1])[0]
-    _check_forces_input(problem, qf[0], vf[0], t0, u_row)
-    m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    # one state and one input row for the checks and the route, which only trace them (their shapes and dtypes
+    # matter, not their values): NumPy zeros where nothing is traced, as an eager slice costs a dispatch each
+    q_row, v_row, u_row = (
+        None if x is None else x.reshape(-1, x.shape[-1])[0] if is_tracer(x) else np.zeros(x.shape[-1:], x.dtype)
+        for x in (qf, vf, U)
+    )
+    _check_forces_input(problem, q_row, v_row, t0, u_row)
+    m = check_structure(problem if U is None else with_input(problem, u_row), q_row, v_row, t0)
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt, U)
     batched = is_batched(qf, vf, t0, dt, problem, U)
     mesh = _batch_mesh(B, devices, traced)
-    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
+    size, trig, lookup = program_facts(problem if U is None else with_input(problem, u_row), q_row, v_row, t0)
     workload = functools.partial(
         _route.Workload,
         batch=-(-B // (1 if mesh is None else mesh.size)),
@@ -573,9 +588,9 @@ def simulate(
 
     data, static = partition(problem)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
-    failed = jnp.full((B_run,), -1, jnp.int32)
-    k = jnp.zeros((), jnp.int32)
-    qs, vs = [qf[:, None]], [vf[:, None]]
+    failed = np.full((B_run,), -1, np.int32)  # NumPy: no dispatch until the first jitted call takes them
+    k = np.zeros((), np.int32)
+    qs, vs = [jnp.expand_dims(qf, 1)], [jnp.expand_dims(vf, 1)]
     handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
     try:
         if first:
