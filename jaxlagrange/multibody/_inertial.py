@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _tree
 from ._model import Robot, _inertia_matrix
 
 
@@ -89,6 +90,7 @@ def regressor(robot: Robot, *, merge: bool = True) -> Callable:
                                if i == o])  # fmt: skip
     else:
         keep = None
+    loops = _tree.supported(tree)
 
     def Y(q, qdot, qddot, t=0.0):
         q, qdot, qddot = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(qddot)
@@ -96,13 +98,18 @@ def regressor(robot: Robot, *, merge: bool = True) -> Callable:
         if coupling is not None:
             q, qdot, qddot = coupling.full(q), coupling.rate(qdot), coupling.rate(qddot)
 
-        def phi(q_, v_):
-            f = tree.feature_vector(gravity, q_, v_)
-            return f if keep is None else f[keep]
+        if loops:
+            # the loops' inverse dynamics, linear in θ (multibody/_tree): a program that does not grow with the tree
+            Yfull = _tree.regressor(tree, gravity, q, qdot, qddot)
+            Yfull = Yfull if keep is None else Yfull[:, keep]
+        else:
+            def phi(q_, v_):
+                f = tree.feature_vector(gravity, q_, v_)
+                return f if keep is None else f[keep]
 
-        dphi_dq = jax.jacfwd(phi, argnums=0)(q, qdot)
-        _, dP = jax.jvp(lambda q_, v_: jax.jacfwd(phi, argnums=1)(q_, v_), (q, qdot), (qdot, qddot))
-        Yfull = (dP - dphi_dq).T
+            dphi_dq = jax.jacfwd(phi, argnums=0)(q, qdot)
+            _, dP = jax.jvp(lambda q_, v_: jax.jacfwd(phi, argnums=1)(q_, v_), (q, qdot), (qdot, qddot))
+            Yfull = (dP - dphi_dq).T
         return Yfull if coupling is None else coupling.reduce(Yfull.T).T
 
     return Y
