@@ -24,6 +24,7 @@ import numpy as np
 import optax
 import optimistix as optx
 
+from . import _continuity as cont
 from . import _fit_solve as solve
 from ._checks import check_dt, check_steps
 from ._fit_result import Convergence, FitResult, warn_caller
@@ -156,8 +157,8 @@ def _tolerances(given) -> solve.Tolerances:
     if not isinstance(given, dict) or set(given) - set(solve.Tolerances._fields):
         raise ValueError(f"tolerances must be a dict with keys among {solve.Tolerances._fields}, got {given!r}")
     tol = solve.Tolerances(**given)
-    if not (tol.gtol >= 0 and tol.xtol >= 0 and tol.explode > 1):
-        raise ValueError(f"tolerances: gtol and xtol must be >= 0 and explode > 1, got {tol}")
+    if not (tol.gtol >= 0 and tol.xtol >= 0 and tol.explode > 1 and tol.ctol >= 0):
+        raise ValueError(f"tolerances: gtol, xtol and ctol must be >= 0 and explode > 1, got {tol}")
     return tol
 
 
@@ -197,6 +198,7 @@ def fit(
     rcond: float | None = None,
     tolerances: dict | None = None,
     controls=None,
+    continuity: bool | None = None,
     **simulate_options,
 ) -> FitResult:
     """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories, by multiple shooting.
@@ -282,53 +284,117 @@ def fit(
     par = parametrization(params0, positive, obs.dtype)
     _check_model(model, par.params(par.x0), n, obs.dtype)
     knots = control_knots(controls, obs, plan)
+    name = optimizer_name(optimizer, int(par.x0.size))
+    tied = _continuity_option(continuity, name, plan)
     sh = shooting(
-        model, obs, plan, w_q, w_v, free, dt=dt, method=method, controls=knots, simulate_options=simulate_options
-    )
+        model, obs, plan, w_q, w_v, free, dt=dt, method=method, controls=knots, simulate_options=simulate_options,
+        continuity=tied,
+    )  # fmt: skip
 
     def R(x, s, data):
         return sh.residuals(par.params(x), s, data)
 
+    hook = _reporter(par, steps, progress, callback)
+    unc = uncertainty is None or uncertainty
+    if tied:
+        return _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, hook, unc, rcond, start)
     # → solver
-    name = optimizer_name(optimizer, int(par.x0.size))
     x, s, losses, done, code, culprit, lin = _solve(
-        optimizer, name, R, par, sh, tol, steps=steps, every=every, learning_rate=learning_rate,
-        progress=progress, callback=callback,
-    )  # fmt: skip
+        optimizer, name, R, par, sh, tol, steps=steps, every=every, learning_rate=learning_rate, report=hook
+    )
     # → convergence and uncertainty at the returned point
+    if lin is None:
+        lin = jax.jit(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
+    dof = sh.n_resid - int(x.size) - (0 if s is None else int(s.size))
+    crit = solve.criterion_jit(lin, x, s, dof)
     return _finish(
-        par, sh, obs, plan, free, R, x, s, lin, losses, done, code, culprit, name, tol,
-        uncertainty=uncertainty is None or uncertainty, rcond=rcond, start=start,
+        par, sh, lin, x, s, window_states(obs, plan, free, s), crit, losses, done, code, culprit, name, tol,
+        uncertainty=unc, rcond=rcond, start=start,
     )  # fmt: skip
 
 
-def _solve(optimizer, name, R, par, sh, tol, *, steps, every, learning_rate, progress, callback):
-    """Run the chosen solver from ``(par.x0, sh.s0)``; returns ``(x, s, losses, done, code, culprit, lin)`` (``lin``
-    the Jacobian at the returned point when the solver has it, else ``None``)."""
-    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
-    watch = progress or callback is not None
+def _continuity_option(continuity, name: str, plan) -> bool:
+    """Whether the windows are tied: ``continuity`` (``None``: with the least-squares solvers, which are the ones
+    that enforce it), and only with more than one window."""
+    if continuity is not None and not isinstance(continuity, (bool, np.bool_)):
+        raise ValueError(f"continuity must be True, False or None, got {continuity!r}")
+    if continuity and name not in _LEAST_SQUARES:
+        raise ValueError(
+            f"continuity=True needs optimizer='levenberg_marquardt' or 'gauss_newton' (got {name!r}): pass "
+            "continuity=False (free windows) or window=None (single shooting)"
+        )
+    on = name in _LEAST_SQUARES if continuity is None else bool(continuity)
+    return on and plan.starts.size > 1
+
+
+def _reporter(par, steps, progress, callback):
+    """``report(i, loss, x) -> stop`` for progress and the callback, or ``None`` without either."""
+    if not (progress or callback is not None):
+        return None
 
     def report(i, loss, x):
         if progress:
             print(f"fit: step {int(i)}/{steps}  loss {float(loss):.6g}", flush=True)
         return np.bool_(callback is not None and bool(callback(int(i), float(loss), par.unravel(par.values(x)))))
 
+    return report
+
+
+def _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, report, unc, rcond, start):
+    """Multiple shooting with continuity (``_continuity``): a first pass with the windows free (every window state
+    fitted, a robust start for the states), then the constrained Levenberg–Marquardt from there, both on one
+    compiled Jacobian. Returns the ``FitResult`` of the constrained problem."""
+    B, W, n = obs.q.shape[0], plan.starts.size, obs.q.shape[-1]
+
+    def F(x, s, data):
+        return sh.outputs(par.params(x), s, data)
+
+    lin_chain = jax.jit(lambda x, s, data: cont.linearize_chain(F, x, s, data))
+    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
+    opts = solve.LevenbergMarquardt(gauss_newton=name == "gauss_newton")
+    common = {"steps": steps, "n_obs": sh.n_obs, "bounds": bounds, "every": every}
+    # free windows first, to a loose tolerance (one standard error of that estimator): short simulations from
+    # states fitted to their own window stay near the data however far params0 is
+    loose = tol._replace(gtol=max(tol.gtol, 1.0))
+    dof_free = sh.n_resid - int(par.x0.size) - int(sh.s0.size)
+    x, s, losses0, done0, code0, culprit, _ = solve.levenberg_marquardt(
+        opts, loose, R, par.x0, sh.s0, sh.data, dof=dof_free, report=None,
+        lin_fn=lambda x, s, data: lin_chain(x, s, data).lin, **common,
+    )  # fmt: skip
+    if code0 in (solve.DIVERGED, solve.NONFINITE):
+        x, s = par.x0, sh.s0
+    E = cont.first_state_selection(free, n)
+    fixed = jnp.asarray(E.sum(1) == 0)  # components of each trajectory's first state taken from the data
+    first = jnp.arange(B * W) % W == 0
+    s = jnp.where(first[:, None] & fixed[None, :], sh.s0, s)
+    dof = sh.n_resid - int(par.x0.size) - B * E.shape[1]
+    x, s, losses, done, code, culprit, cd, crit = cont.constrained_levenberg_marquardt(
+        opts, tol, lin_chain, x, s, sh.data, E, B, W, dof=dof, report=report, **common
+    )
+    z = None if E.shape[1] == 0 else s.reshape(B, W, -1)[:, 0] @ jnp.asarray(E, s.dtype)
+    return _finish(
+        par, sh, cd.lin, x, z, window_states(obs, plan, "state", s), crit, np.concatenate([losses0, losses]),
+        done0 + done, code, culprit, name, tol, uncertainty=unc, rcond=rcond, start=start,
+    )  # fmt: skip
+
+
+def _solve(optimizer, name, R, par, sh, tol, *, steps, every, learning_rate, report):
+    """Run the chosen solver from ``(par.x0, sh.s0)``; returns ``(x, s, losses, done, code, culprit, lin)`` (``lin``
+    the Jacobian at the returned point when the solver has it, else ``None``)."""
+    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
     common = {"steps": steps, "n_obs": sh.n_obs}
     if isinstance(optimizer, optx.AbstractGaussNewton):
-        hook = report if watch else None
-        out = solve.optimistix_loop(optimizer, R, par.x0, sh.s0, sh.data, report=hook, every=every, **common)
+        out = solve.optimistix_loop(optimizer, R, par.x0, sh.s0, sh.data, report=report, every=every, **common)
         return (*out, None)
     if name in _LEAST_SQUARES:
         opts = solve.LevenbergMarquardt(gauss_newton=name == "gauss_newton")
         dof = sh.n_resid - int(par.x0.size) - (0 if sh.s0 is None else int(sh.s0.size))
         return solve.levenberg_marquardt(
-            opts, tol, R, par.x0, sh.s0, sh.data, dof=dof, bounds=bounds, report=report if watch else None,
-            every=every, **common,
+            opts, tol, R, par.x0, sh.s0, sh.data, dof=dof, bounds=bounds, report=report, every=every, **common,
         )  # fmt: skip
     transform = {"lbfgs": default_optimizer, "adam": lambda: adam_optimizer(steps, learning_rate)}.get(name)
     transform = optimizer if transform is None else transform()
-    hook = report if watch else None
-    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, every=every, report=hook, **common)
+    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, every=every, report=report, **common)
     return (*out, None)
 
 
@@ -367,28 +433,27 @@ def _reason(code: int, culprit: int, par: Parametrization, x, names, explode: fl
     )
 
 
-def _finish(
-    par, sh, obs, plan, free, R, x, s, lin, losses, done, code, culprit, name, tol, *, uncertainty, rcond, start
-):
-    """Convergence, warnings and uncertainty at the returned ``(x, s)``, from its residuals and Jacobian alone."""
-    if lin is None:
-        lin = jax.jit(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
+def _finish(par, sh, lin, x, s, states, crit, losses, done, code, culprit, name, tol, *, uncertainty, rcond, start):
+    """Convergence, warnings and uncertainty at the returned ``(x, s)``, from its residuals and Jacobian ``lin``
+    alone (with continuity: the condensed ones, ``s`` the free part of each trajectory's first state) and the
+    criterion's values ``crit`` (``(offset, step)``, or ``(offset, step, defect)`` with continuity)."""
     loss = float(jnp.sum(lin.r**2)) / sh.n_obs
     if not np.isfinite(loss):
         raise ValueError(f"the loss at params0 is not finite ({loss}): check params0, dt and the model")
-    dof = sh.n_resid - int(x.size) - (0 if s is None else int(s.size))
-    offset, step = solve.criterion_jit(lin, x, s, dof)
     params = par.params(x)
     names = flat_names(params)
     why = _reason(code, culprit, par, x, names, tol.explode)
-    conv = Convergence(float(offset), float(step), tol.gtol, tol.xtol, why)
+    tied = len(crit) == 3
+    extra = (float(crit[2]), tol.ctol) if tied else ()
+    conv = Convergence(float(crit[0]), float(crit[1]), tol.gtol, tol.xtol, why, *extra)
     X = np.asarray(lin.X)
     _warn_unused(params, np.linalg.norm(X.reshape(-1, X.shape[-1]), axis=0))
     if not conv.met:
+        gap = f", and the largest continuity defect is {conv.defect:.3g} relative (ctol {conv.ctol:g})" if tied else ""
         warn_caller(
             f"jl.fit did not converge ({conv.reason}, after {done} {name} steps): the Gauss–Newton step from the "
             f"returned point is {conv.offset:.3g} standard errors long (gtol {conv.gtol:g}) and changes an unknown "
-            f"by {conv.step:.3g} relative (xtol {conv.xtol:g}). Its standard errors are computed away from an "
+            f"by {conv.step:.3g} relative (xtol {conv.xtol:g}){gap}. Its standard errors are computed away from an "
             f"optimum. {_advice(conv.reason, name)}."
         )
     unc = {}
@@ -404,11 +469,13 @@ def _finish(
         steps=done,
         wall_time=time.perf_counter() - start,
         grad_norm=jax.tree_util.tree_map(lambda v: float(jnp.linalg.norm(jnp.ravel(v))), g),
-        initial_states=window_states(obs, plan, free, s),
+        initial_states=states,
         optimizer=name,
         jacobian="fwd",
         converged=conv.met,
         convergence=conv,
+        continuity=tied,
+        continuity_defect=conv.defect if tied else None,
         **unc,
     )
 

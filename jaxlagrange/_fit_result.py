@@ -54,6 +54,10 @@ class Convergence(NamedTuple):
     reason: why the iteration stopped: ``"converged"``, ``"steps exhausted"``, ``"stopped by the callback"``,
       ``"stalled: ..."`` (no step lowers the loss) or ``"diverged: ..."`` (non-finite or exploding parameters; the
       best iterate before it is returned).
+    defect, ctol: multiple shooting with continuity only: the largest relative continuity defect at the returned
+      point, ``max |e_j − s_{j+1}| / (|s_{j+1}| + 1)`` (window ``j``'s end against window ``j + 1``'s start), and
+      its tolerance; the fit has converged only when ``defect ≤ ctol`` too, and the offset is then that of the
+      constrained step (which closes the defects). ``0`` and ``inf`` without continuity.
     """
 
     offset: float
@@ -61,10 +65,16 @@ class Convergence(NamedTuple):
     gtol: float
     xtol: float
     reason: str
+    defect: float = 0.0
+    ctol: float = float("inf")
 
     @property
     def met(self) -> bool:
-        return bool(not self.reason.startswith("diverged") and (self.offset <= self.gtol or self.step <= self.xtol))
+        return bool(
+            not self.reason.startswith("diverged")
+            and (self.offset <= self.gtol or self.step <= self.xtol)
+            and self.defect <= self.ctol
+        )
 
 
 class FitResult(NamedTuple):
@@ -104,6 +114,10 @@ class FitResult(NamedTuple):
     null_space: ``(k, r)``: the structurally undetermined directions, in the flattened order, in absolute units
       (unit columns). ``stderr_of`` treats a function as determined when its gradient is orthogonal to them.
     pseudo_covariance: ``(k, k)``, ``Σ`` restricted to the determined directions (finite): ``σ² (J̃ᵀJ̃)⁺``.
+    continuity: whether the windows were tied by continuity conditions (the maximum-likelihood estimate of the
+      whole trajectory), or free (``continuity=False``: each window its own experiment).
+    continuity_defect: the largest relative continuity defect at the returned point (``Convergence.defect``);
+      ``None`` without continuity.
     """
 
     params: Any
@@ -126,6 +140,8 @@ class FitResult(NamedTuple):
     dof: int = 0
     null_space: Any = None
     pseudo_covariance: Any = None
+    continuity: bool = False
+    continuity_defect: float | None = None
 
     @property
     def correlation(self) -> jax.Array:

@@ -40,11 +40,13 @@ class Tolerances(NamedTuple):
     """The convergence criterion (``jl.FitResult.convergence``): converged when the Gauss–Newton step from the
     returned point is at most ``gtol`` standard errors long (``‖Jδ‖/σ̂ ≤ gtol``) or changes no unknown by more
     than ``xtol`` relative (``|δᵢ| ≤ xtol (|xᵢ| + 1)``). A parameter that grows or shrinks by more than the factor
-    ``explode`` from its start stops the fit as diverged."""
+    ``explode`` from its start stops the fit as diverged. With continuity, the largest relative continuity defect
+    must also be at most ``ctol`` (``_continuity.relative_defect``)."""
 
     gtol: float = 1e-2
     xtol: float = 1e-10
     explode: float = 1e8
+    ctol: float = 1e-6
 
 
 class LevenbergMarquardt(NamedTuple):
@@ -166,7 +168,7 @@ class Bounds(NamedTuple):
 RUNNING, CONVERGED, EXHAUSTED, CALLBACK, STALLED, DIVERGED, NONFINITE = range(7)
 
 
-def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds, report, every):
+def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds, report, every, lin_fn=None):
     """Up to ``steps`` Levenberg–Marquardt trials on the structured residuals.
 
     The loop runs on the host around the compiled residuals with their Jacobian (``linearize``) and the model-free
@@ -178,8 +180,10 @@ def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds
 
     Returns ``(x, s, losses (done,), done, code, culprit, lin)``: ``losses[i]`` is the loss before trial ``i`` (at
     the last accepted iterate), ``code`` why it stopped (``CONVERGED`` … ``NONFINITE``), ``culprit`` the entry of
-    ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point."""
-    lin_fn = jax.jit(lambda x, s, data: linearize(R, x, s, data))
+    ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point. ``lin_fn``
+    replaces the compiled ``linearize(R, ...)`` (to share one compiled program with the continuity stage)."""
+    if lin_fn is None:
+        lin_fn = jax.jit(lambda x, s, data: linearize(R, x, s, data))
     # many tangents: a rejected trial would waste them, so trials evaluate the residuals alone first
     rss_fn = (
         jax.jit(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))

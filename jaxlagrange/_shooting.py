@@ -182,26 +182,49 @@ class Shooting(NamedTuple):
     """The residual function and what it needs. ``residuals(params, s, data) -> (B·W, m)``: one row of weighted
     misfits per window (zero where masked), for the free window states ``s (B·W, d)`` (``[q0, q̇0]``, ``q̇0`` or
     ``None``). ``s0`` the starting states; ``n_obs`` the loss normalization (``loss = Σ r² / n_obs``); ``n_resid``
-    the number of residuals that carry data."""
+    the number of residuals that carry data. ``outputs(params, s, data) -> (r, e)`` adds each window's state at
+    its last observation, ``e (B·W, 2n)`` (``[q, q̇]``), for the continuity conditions."""
 
     residuals: object
     data: dict
     s0: jax.Array | None
     n_obs: float
     n_resid: int
+    outputs: object = None
 
 
 def shooting(
-    model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, method, controls=None, simulate_options
+    model,
+    obs: Observations,
+    plan: WindowPlan,
+    w_q,
+    w_v,
+    free,
+    *,
+    dt,
+    method,
+    controls=None,
+    simulate_options,
+    continuity: bool = False,
 ) -> Shooting:
     """Build the multiple-shooting residuals ``r_j = √w (simulated − observed)`` of every window ``j``; ``controls``
-    are the windows' knots (``control_knots``) or ``None``."""
+    are the windows' knots (``control_knots``) or ``None``.
+
+    ``continuity=True``: every window's state is the full ``[q, q̇]`` (``s (B·W, 2n)``), to be tied to the end of
+    the window before by the continuity conditions (``_continuity``); ``free`` then says only which components of
+    each trajectory's first state are unknowns. A window boundary's observation is then counted once, as the end
+    of the window before, so that the loss is the single-shooting one."""
     B, _, n = obs.q.shape
     W = plan.starts.size
     has_v = obs.has_qdot
     q_start, v_start = obs.q[:, plan.starts].reshape(B * W, n), obs.v[:, plan.starts].reshape(B * W, n)
     mask = np.asarray(plan.mask, float)
     mask[:, 0] = 0.0 if free is None else 1.0  # an observed start fits itself exactly
+    if continuity:
+        mask[1:, 0] = 0.0  # the end of the window before observes it
+        free_s = "state"
+    else:
+        free_s = free
     data = {
         "q": obs.q[:, plan.idx].reshape(B * W, -1, n),  # (B·W, w+1, n)
         "v": obs.v[:, plan.idx].reshape(B * W, -1, n) if has_v else None,
@@ -213,16 +236,17 @@ def shooting(
         "w_q": jnp.asarray(w_q),
         "w_v": jnp.asarray(w_v),
         "u": controls,
+        "end": jnp.tile(jnp.asarray(plan.offsets[:, -1]), B),
     }
-    s0 = {"state": jnp.concatenate([q_start, v_start], -1), "qdot": v_start, None: None}[free]
+    s0 = {"state": jnp.concatenate([q_start, v_start], -1), "qdot": v_start, None: None}[free_s]
     n_obs = B * float(mask.sum())
     n_resid = int(n_obs) * (int(np.count_nonzero(w_q)) + (int(np.count_nonzero(w_v)) if has_v else 0))
     sim_steps = plan.n_saves * plan.stride
 
-    def residuals(params, s, data):
+    def outputs(params, s, data):
         L = model(params)
-        q0 = s[:, :n] if free == "state" else data["q_start"]
-        v0 = {"state": lambda: s[:, n:], "qdot": lambda: s, None: lambda: data["v_start"]}[free]()
+        q0 = s[:, :n] if free_s == "state" else data["q_start"]
+        v0 = {"state": lambda: s[:, n:], "qdot": lambda: s, None: lambda: data["v_start"]}[free_s]()
 
         def one(q0, v0, t0, u):
             tr = simulate(
@@ -237,9 +261,13 @@ def shooting(
         r = [(jnp.sqrt(data["w_q"]) * (take(qs, data["offsets"]) - data["q"]) * m).reshape(B * W, -1)]
         if data["v"] is not None:
             r.append((jnp.sqrt(data["w_v"]) * (take(vs, data["offsets"]) - data["v"]) * m).reshape(B * W, -1))
-        return jnp.concatenate(r, axis=1)
+        ends = jnp.concatenate([take(qs, data["end"]), take(vs, data["end"])], -1)
+        return jnp.concatenate(r, axis=1), ends
 
-    return Shooting(residuals, data, s0, n_obs, n_resid)
+    def residuals(params, s, data):
+        return outputs(params, s, data)[0]
+
+    return Shooting(residuals, data, s0, n_obs, n_resid, outputs)
 
 
 def window_states(obs: Observations, plan: WindowPlan, free, s) -> Trajectory:
