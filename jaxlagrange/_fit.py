@@ -27,6 +27,7 @@ import optimistix as optx
 from . import _continuity as cont
 from . import _fit_solve as solve
 from ._checks import check_dt, check_steps
+from ._compile_cache import cached
 from ._fit_result import Convergence, FitResult, warn_caller
 from ._identify import flat_names
 from ._identify import uncertainty as _uncertainty
@@ -304,7 +305,7 @@ def fit(
     )
     # → convergence and uncertainty at the returned point
     if lin is None:
-        lin = jax.jit(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
+        lin = cached(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
     dof = sh.n_resid - int(x.size) - (0 if s is None else int(s.size))
     crit = solve.criterion_jit(lin, x, s, dof)
     return _finish(
@@ -349,7 +350,7 @@ def _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, report, unc,
     def F(x, s, data):
         return sh.outputs(par.params(x), s, data)
 
-    lin_chain = jax.jit(lambda x, s, data: cont.linearize_chain(F, x, s, data))
+    lin_chain = cached(lambda x, s, data: cont.linearize_chain(F, x, s, data))
     bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
     opts = solve.LevenbergMarquardt(gauss_newton=name == "gauss_newton")
     common = {"steps": steps, "n_obs": sh.n_obs, "bounds": bounds, "every": every}

@@ -32,6 +32,7 @@ import optax
 import optimistix as optx
 from jax.experimental import io_callback
 
+from ._compile_cache import cached
 from ._linalg import spd_solve
 from ._pytree import combine, partition
 
@@ -183,10 +184,10 @@ def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds
     ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point. ``lin_fn``
     replaces the compiled ``linearize(R, ...)`` (to share one compiled program with the continuity stage)."""
     if lin_fn is None:
-        lin_fn = jax.jit(lambda x, s, data: linearize(R, x, s, data))
+        lin_fn = cached(lambda x, s, data: linearize(R, x, s, data))
     # many tangents: a rejected trial would waste them, so trials evaluate the residuals alone first
     rss_fn = (
-        jax.jit(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
+        cached(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
         if x0.size + (0 if s0 is None else s0.shape[1]) > 16
         else None
     )
@@ -273,8 +274,8 @@ def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, every, repor
 
     value_and_grad = jax.value_and_grad(objective)
 
-    @jax.jit
-    def run(y, opt_state, best, data, count):
+    @cached
+    def run(y, opt_state, best, data, count, bounds):
         def cond(c):
             return (c[0] < count) & (c[5] == RUNNING)
 
@@ -300,7 +301,7 @@ def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, every, repor
     history, done, code, culprit, due = [], 0, RUNNING, 0, every
     while done < steps and code == RUNNING:
         count = min(chunk, steps - done, due - done if report is not None else steps)
-        i, y, opt_state, losses, best, code, culprit = run(y, opt_state, best, data, count)
+        i, y, opt_state, losses, best, code, culprit = run(y, opt_state, best, data, count, bounds)
         i, code, culprit = int(i), int(code), int(culprit)
         history.append(np.asarray(losses[:i]))
         done += i
@@ -322,7 +323,7 @@ def optimistix_loop(solver, R, x0, s0, data, *, steps, n_obs, report, every):
     def fn(y, data):
         return R(y[0], y[1], data).ravel(), None
 
-    @jax.jit
+    @cached
     def run(y0, data):
         f_struct, aux_struct = jax.eval_shape(fn, y0, data)
         state = solver.init(fn, y0, data, {"jac": "fwd"}, f_struct, aux_struct, frozenset())
