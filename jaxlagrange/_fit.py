@@ -202,24 +202,39 @@ def fit(
     continuity: bool | None = None,
     **simulate_options,
 ) -> FitResult:
-    """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories, by multiple shooting.
+    """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories: by default the
+    maximum-likelihood estimate of the whole-trajectory output-error problem, by multiple shooting with
+    continuity (Bock's method).
 
-    The observations ``(t_i, q_i, q̇_i)`` are cut into windows of ``window`` intervals. Window ``j`` is simulated
-    with ``jl.simulate(model(params), q_sj, q̇_sj, t0=t_sj, dt=dt, ...)`` from its first observation ``s_j``, and
-    the loss is the weighted mean squared misfit at the observation times of all windows and trajectories,
+    The estimator: the observations ``(t_i, q_i, q̇_i)`` are the simulated motion plus independent Gaussian noise,
+    and the estimate minimizes the weighted squared misfit of the whole trajectory simulated from its first state,
 
-        ``loss = (1/N) Σ_{traj, j, i ∈ window j} [ Σ_a w_q,a (q_a(t_i) − q_a,i)² + w_q̇,a (q̇_a(t_i) − q̇_a,i)² ]``,
+        ``loss = (1/N) Σ_{traj, i} [ Σ_a w_q,a (q_a(t_i) − q_a,i)² + w_q̇,a (q̇_a(t_i) − q̇_a,i)² ]``,
 
-    that is ``loss = Σ r² / N_obs`` for the residual vector ``r = √w (simulated − observed)``, minimized by at
-    most ``steps`` optimizer steps inside one compiled loop.
+    that is ``loss = Σ r² / N_obs`` for the residual vector ``r = √w (simulated − observed)``: with the weights
+    ``(1/σ_q², 1/σ_q̇²)`` this is the maximum-likelihood estimate, the one single shooting (``window=None``) and
+    SciPy's ``least_squares`` on the same residuals find. The observations are cut into windows of ``window``
+    intervals, each simulated with ``jl.simulate(model(params), q_sj, q̇_sj, t0=t_sj, dt=dt, ...)`` from its own
+    state; with ``continuity`` (the default) those states are unknowns tied by the conditions "end of window
+    ``j`` = start of window ``j + 1``", enforced by a constrained Gauss–Newton step (``_continuity``) and met at
+    convergence (``FitResult.continuity_defect``). The minimum is then the single-shooting one, and so are the
+    covariance and standard errors; the windows only keep each simulation short while the iterates are far
+    off, which is what makes chaotic or unstable systems and poor starts tractable. With ``continuity=False``
+    the windows are free (each window its own experiment, its state fitted to its own data): a different and
+    weaker estimator, with much wider intervals, for records with gaps or separate experiments.
 
     Levenberg–Marquardt (the default) iterates on ``r`` with Jacobians by forward-mode autodiff through the
-    integrator. A window's free state affects only that window's residuals, so each step eliminates the states
-    window by window onto the parameters (a Schur complement, ``_fit_solve``): the cost grows linearly with the
-    number of windows. Measured on a chirp-driven cart-pole from positions only (``benchmarks/
-    bench_fit_cartpole.py``) it reaches the truth in about 10 steps, where L-BFGS after 200 is still several
-    standard errors off. With an optax optimizer (``"lbfgs"``, ``"adam"``) the loop runs ``steps`` updates;
-    ``progress``/``callback`` split it into calls of ``log_every`` steps.
+    integrator, eliminating the window states onto the parameters (condensing under the continuity conditions,
+    or a Schur complement for free windows): the cost grows linearly with the number of windows. Measured on a
+    chirp-driven cart-pole from positions only (``benchmarks/bench_fit_cartpole.py``) it reaches the truth in
+    about 10 steps, where L-BFGS after 200 is still several standard errors off. With an optax optimizer
+    (``"lbfgs"``, ``"adam"``) the loop runs ``steps`` updates on free windows; ``progress``/``callback`` split
+    it into calls of ``log_every`` steps.
+
+    Compiled programs are kept across calls (``_compile_cache``), keyed on the traced program: its operations,
+    shapes, dtypes and static values, the pytree structures, and the values of the constants the model
+    captures. A second fit of the same model structure to new data of the same shapes, even through a fresh
+    ``lambda p: jl.System(...)`` or from another ``params0``, compiles nothing.
 
     Every fit ends with the same check at the returned point, whatever the optimizer (``FitResult.convergence``):
     ``converged`` is True when the Gauss–Newton step from there is at most ``gtol`` standard errors long, else
@@ -242,12 +257,16 @@ def fit(
         optax transformation (it may use the extra ``value``, ``grad`` and ``value_fn`` arguments).
       steps: the most optimizer steps (Levenberg–Marquardt typically converges in 5–20 on these problems).
       method: integrator, as in ``jl.simulate``.
-      window: observation intervals per shooting window; ``None`` for a single window (single shooting).
+      window: observation intervals per shooting window; ``None`` for a single window (single shooting). With
+        continuity the estimate does not depend on it; shorter windows are more robust for chaotic or unstable
+        motion and far starts, at ``2n`` more unknowns per window.
       weights: ``(w_q, w_qdot)``, scalars or ``(n,)``; default ``(1, 1)``, or ``(1, 0)`` without ``observed.qdot``.
         With noise ``σ_q``, ``σ_q̇`` the maximum-likelihood choice is ``(1/σ_q², 1/σ_q̇²)``.
       free_initial: which window initial states are fitted too: ``"qdot"`` (velocities, started from finite
         differences of the observed positions), ``"state"`` (positions and velocities), ``None`` (all taken from
-        the observations). ``"auto"`` is ``"state"`` when ``observed.qdot`` is ``None``, else ``None``.
+        the observations). ``"auto"`` is ``"state"`` when ``observed.qdot`` is ``None``, else ``None``. With
+        continuity it applies to each trajectory's first state only (the later windows' states are fixed by the
+        conditions).
       positive: ``True``, or a pytree of bools like ``params0`` (a prefix is enough): those leaves are fitted as
         ``exp(u)``, so they stay positive and move by relative steps. Their initial values must be positive.
       learning_rate: peak step size of ``"adam"`` (in units of the parameters, or of their log).
@@ -260,10 +279,17 @@ def fit(
       tolerances: a dict overriding ``gtol=1e-2``, ``xtol=1e-10`` (the convergence criterion, see
         ``FitResult.convergence``) and ``explode=1e8`` (the factor by which a parameter may move from its start
         before the fit stops as diverged).
-      controls: the logged input, ``(S − 1, k)`` or ``(..., S − 1, k)`` with the batch axes of ``observed.q``:
-        row ``i`` is held from ``t_i`` to ``t_{i+1}`` (over whole integration steps, since every observation
-        interval is a multiple of ``dt``). The model's forces then take it, ``Q(q, qdot, t, u)``, as in
+      controls: the logged input, ``(R, k)`` or ``(..., R, k)`` with the batch axes of ``observed.q``, held
+        (zero-order hold) over whole integration steps. ``R = S − 1``: row ``i`` is held from ``t_i`` to
+        ``t_{i+1}`` (one row per observation interval). Otherwise ``R`` must divide the number of integration
+        steps ``(t[-1] − t[0])/dt``: row ``i`` is held over ``h = steps/R`` steps from ``t[0] + i·h·dt`` (an
+        input logged faster than the observations, up to one row per step of ``dt``); any other ``R`` is a
+        ``ValueError``. The model's forces then take it, ``Q(q, qdot, t, u)``, as in
         ``jl.simulate(..., controls=U)``.
+      continuity: ``None`` (default): ``True`` with the least-squares optimizers, ``False`` with the others.
+        ``True``: every window's full state is an unknown, tied to the end of the window before by the
+        continuity conditions (the maximum-likelihood estimate of the whole trajectory, see above; within each
+        trajectory of a batch, never across them). ``False``: free windows, each its own experiment.
       simulate_options: passed to ``jl.simulate`` (``constraints``, ``forces``, ``checkpoint``, ``solver``, ...).
 
     Returns:
@@ -278,13 +304,14 @@ def fit(
     tol = _tolerances(tolerances)
     # observations → window plan → parameters → residual function
     obs = observations(observed)
-    plan = window_plan(grid_indices(obs.t, dt), window)
+    grid = grid_indices(obs.t, dt)
+    plan = window_plan(grid, window)
     n = obs.q.shape[-1]
     w_q, w_v = _weights(weights, n, obs.has_qdot, obs.dtype)
     free = free_states(free_initial, obs.has_qdot)
     par = parametrization(params0, positive, obs.dtype)
     _check_model(model, par.params(par.x0), n, obs.dtype)
-    knots = control_knots(controls, obs, plan)
+    knots = control_knots(controls, obs, plan, grid)
     name = optimizer_name(optimizer, int(par.x0.size))
     tied = _continuity_option(continuity, name, plan)
     sh = shooting(

@@ -40,6 +40,13 @@ def observations(observed: Trajectory) -> Observations:
         raise ValueError(  # noqa: TRY004 (bad input is a ValueError throughout the library)
             f"observed must be a jl.Trajectory(t, q, qdot), got {type(observed).__name__}"
         )
+    if observed.ok is not None and not np.all(np.asarray(observed.ok)):
+        bad = np.argwhere(~np.asarray(observed.ok, bool))
+        where = f" (batch index {tuple(int(i) for i in bad[0])})" if bad.size else ""
+        raise ValueError(
+            f"observed: the trajectory is flagged ok=False{where}: its states after the failure are not a motion "
+            "of the system; fit the valid part (observed.failed_at says where it failed) or other data"
+        )
     t = np.asarray(observed.t, dtype=float)
     q = jnp.asarray(observed.q)
     dtype = q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.result_type(float)
@@ -151,31 +158,50 @@ def weights(weights, n: int, has_qdot: bool, dtype):
     return out
 
 
-def control_knots(controls, obs: Observations, plan: WindowPlan):
-    """The logged input as knots of the windows' simulations: ``controls (..., S − 1, k)`` holds one row per
-    observation interval, held from ``t_i`` to ``t_{i+1}``; window ``j``'s save interval ``a`` (``stride`` steps)
-    lies in observation interval ``i`` when ``offsets[j, i] ≤ a < offsets[j, i + 1]``. Returns ``(B·W, n_saves,
-    k)``, or ``None`` without controls; ``ValueError`` for a shape that does not match the observations."""
+def control_knots(controls, obs: Observations, plan: WindowPlan, k: np.ndarray):
+    """The logged input as knots of the windows' simulations, ``(B·W, K, k)`` held over ``sim_steps / K`` steps
+    each, or ``None`` without controls. ``controls (..., R, k)``:
+
+    - ``R = S − 1``: one row per observation interval, held from ``t_i`` to ``t_{i+1}``; window ``j``'s save
+      interval ``a`` (``stride`` steps) lies in observation interval ``i`` when ``offsets[j, i] ≤ a <
+      offsets[j, i + 1]``;
+    - else ``R`` must divide the ``k[-1] − k[0]`` integration steps of the record: row ``i`` is held over the
+      steps ``i·h … (i + 1)·h − 1`` from ``t_0``, ``h`` steps of ``dt`` each (an input logged faster than the
+      observations, down to every step); the windows' knots are then ``gcd(h, stride)`` steps long.
+
+    ``ValueError`` for any other ``R`` or batch axes that do not match the observations."""
     if controls is None:
         return None
     U = np.asarray(controls, dtype=float)
     B, S, _ = obs.q.shape
-    if U.ndim < 2 or U.shape[-2] != S - 1:
+    total = int(k[-1] - k[0])
+    rows = U.shape[-2] if U.ndim >= 2 else 0
+    if U.ndim < 2 or not (rows == S - 1 or (rows > 0 and total % rows == 0)):
         raise ValueError(
             f"controls must have shape (..., S − 1, k) = (..., {S - 1}, k), one row per observation interval held "
-            f"until the next observation, got {U.shape}"
+            f"until the next observation, or (..., R, k) with R dividing the {total} integration steps of dt "
+            f"(one row every {total}/R steps), got {U.shape}"
         )
     try:
-        U = np.broadcast_to(U, (*obs.batch, *U.shape[-2:])).reshape(B, S - 1, U.shape[-1])
+        U = np.broadcast_to(U, (*obs.batch, *U.shape[-2:])).reshape(B, rows, U.shape[-1])
     except ValueError:
         raise ValueError(f"the batch axes of controls {U.shape[:-2]} do not match observed.q's {obs.batch}") from None
     if not np.all(np.isfinite(U)):
         raise ValueError("controls contains non-finite values (NaN or inf)")
-    saves = np.arange(plan.n_saves)
-    inside = np.where(plan.mask, plan.offsets, np.iinfo(np.int64).max)  # masked entries never start an interval
-    interval = np.stack([np.searchsorted(o, saves, side="right") - 1 for o in inside])  # (W, n_saves)
-    rows = np.minimum(plan.starts[:, None] + np.clip(interval, 0, None), S - 2)
-    return jnp.asarray(U[:, rows].reshape(B * plan.starts.size, plan.n_saves, -1), obs.dtype)
+    W = plan.starts.size
+    if rows == S - 1:
+        saves = np.arange(plan.n_saves)
+        inside = np.where(plan.mask, plan.offsets, np.iinfo(np.int64).max)  # masked entries never start an interval
+        interval = np.stack([np.searchsorted(o, saves, side="right") - 1 for o in inside])  # (W, n_saves)
+        idx = np.minimum(plan.starts[:, None] + np.clip(interval, 0, None), S - 2)
+        K = plan.n_saves
+    else:
+        h = total // rows
+        g = math.gcd(h, plan.stride)
+        K = plan.n_saves * plan.stride // g
+        step = (k[plan.starts] - k[0])[:, None] + g * np.arange(K)[None, :]
+        idx = np.minimum(step // h, rows - 1)  # past the record's end (a short last window): the last row
+    return jnp.asarray(U[:, idx].reshape(B * W, K, -1), obs.dtype)
 
 
 class Shooting(NamedTuple):

@@ -193,3 +193,57 @@ def test_a_refit_of_the_same_structure_compiles_nothing():
     assert fits[1][1] == 0
     for res, _ in fits:  # ω² = 2 within 3σ: each fit fitted its own data
         assert res.converged and abs(float(res.params["k"]) - 2.0) < 3 * float(res.stderr["k"])
+
+
+def exact_fast_input(T):
+    """The pendulum under an input logged at every integration step (``DT``), held over each step: DOP853
+    restarted at every step, tolerances 1e-12; observed every ``DT_OBS``."""
+    n = round(T / DT)
+    ts = np.arange(n + 1) * DT
+    U = chirp(ts[:-1])[:, None] + 0.2 * np.sign(np.sin(2 * np.pi * 7 * ts[:-1]))[:, None]  # 7 Hz square on top
+    m, l, b = TRUE["m"], TRUE["l"], TRUE["b"]
+    y, ys = np.array([0.3, 0.0]), [np.array([0.3, 0.0])]
+    for i in range(n):
+
+        def f(_, y, u=U[i, 0]):
+            return [y[1], (u - b * y[1] - m * G * l * np.sin(y[0])) / (m * l * l)]
+
+        y = solve_ivp(f, (ts[i], ts[i + 1]), y, method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        ys.append(y)
+    every = round(DT_OBS / DT)
+    return ts[::every], U, np.array(ys)[::every]
+
+
+@pytest.mark.slow
+def test_controls_logged_faster_than_the_observations():
+    # an input logged at every step of dt (two rows per observation interval), held over each step as the data
+    # were made: the fit takes it on the integration grid and recovers (m, l, b) within 3σ; one row per
+    # observation interval (the input sampled at the observations) misses half the 7 Hz square wave and biases
+    # the estimates by many standard errors
+    t, U, ys = exact_fast_input(4.0)
+    obs = observe(t, ys, 1)
+    res = fit(obs, U)
+    assert res.converged
+    for k in TRUE:
+        assert abs(float(res.params[k]) - TRUE[k]) < 3 * float(res.stderr[k]), (k, res.params[k], res.stderr[k])
+    coarse = fit(obs, U[::2])  # one row per observation interval: the input at its start, held over it
+    z = np.abs(vec(coarse.params) - vec(TRUE)) / vec(coarse.stderr)
+    assert z.max() > 5, z
+
+
+def test_controls_of_another_row_count_are_refused():
+    # 60 observation intervals of 2 steps: 60 rows (per interval) or a divisor of 120 steps are accepted
+    t = np.arange(61) * DT_OBS
+    obs = jl.Trajectory(jnp.asarray(t), jnp.zeros((61, 1)), None)
+    with pytest.raises(ValueError, match=r"controls must have shape .* or \(\.\.\., R, k\) with R dividing the 120"):
+        fit(obs, np.zeros((70, 1)))
+
+
+def test_observations_of_a_failed_simulation_are_refused():
+    # a run flagged ok=False (its states after the failure, up to 1e66 in the report of issue 30, are not a motion
+    # of the system) is refused before anything compiles, naming the flag and the failed batch element
+    t = np.arange(21) * 0.05
+    q = np.stack([np.cos(t), 10.0 ** (3 * t)])[..., None]  # the second trajectory blows up
+    traj = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), None, ok=np.array([True, False]), failed_at=np.array([-1, 5]))
+    with pytest.raises(ValueError, match=r"observed: the trajectory is flagged ok=False \(batch index \(1,\)\)"):
+        jl.fit(lambda p: Partial(oscillator, p), {"k": 1.0}, traj, dt=0.05)
