@@ -142,7 +142,8 @@ def test_chaotic_double_pendulum_converges_where_single_shooting_does_not():
     # 10 s of a double pendulum released at large angles (chaotic), angles only, σ = 1e-3, from 20 % off: single
     # shooting is lost among the local minima of a 10 s chaotic trajectory; the windows tied by continuity reach
     # the maximum-likelihood estimate, within 3 of its standard errors of the truth
-    from test_fit import TRUE as DP, double_pendulum_rhs, dp_model, measure
+    from test_fit import TRUE as DP
+    from test_fit import double_pendulum_rhs, dp_model, measure
 
     t, q, _ = measure(double_pendulum_rhs(DP), [2.0, 2.5, 0.0, 0.0], 10.0, 0.02, SIGMA, 3)
     obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), None)
