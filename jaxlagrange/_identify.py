@@ -74,11 +74,12 @@ def _combination(v, names, label: str, sv: float, what: str) -> tuple[str, np.nd
     )
 
 
-def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: bool) -> dict:
+def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: bool, scale=None) -> dict:
     """The ``FitResult`` fields of the uncertainty at the returned point, and the ``IdentifiabilityWarning``.
 
     ``X (W, m, k)``, ``Z (W, m, d)`` or ``None``, ``r (W, m)``: the residuals and Jacobian blocks with respect to
-    the parameters themselves and the free states."""
+    the parameters themselves and the free states. ``scale (k,)``: the column scaling of the singular value
+    decomposition in place of ``|θ|`` (for a linear problem whose solution has entries near zero by chance)."""
     dtype = jax.tree_util.tree_leaves(params)[0].dtype
     p, unravel = jax.flatten_util.ravel_pytree(params)
     k = p.size
@@ -91,7 +92,8 @@ def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: b
         return _fields(params, nan, nan, np.full(k, np.nan), np.nan, 0, np.zeros((k, 0)), ["?"] * k, (), dtype)
     Xt, rank_s = _profile(X, Z, rcond)
     p = np.asarray(p, np.float64)
-    d = np.where(p != 0, np.abs(p), 1.0)
+    d = np.where(p != 0, np.abs(p), 1.0) if scale is None else np.asarray(scale, np.float64)
+    rel = np.where(p != 0, np.abs(p), 1.0)
     if Xt.shape[0] < k:  # fewer residuals than parameters: zero rows complete the basis of directions
         Xt = np.concatenate([Xt, np.zeros((k - Xt.shape[0], k))])
     _, s, Vt = np.linalg.svd(Xt * d, full_matrices=False)
@@ -113,7 +115,7 @@ def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: b
             msg, _ = _combination(v, names, "singular value", sv, "is barely determined by the data")
             messages.append(f"{msg} (singular value ≤ σ̂ = {sigma:.2g}: relative standard error ≥ 1)")
     se = np.sqrt(np.maximum(np.diag(pseudo), 0.0))
-    weak = ~undetermined & (se > d)
+    weak = ~undetermined & (se > rel)
     if weak.any():
         messages.append(
             "weakly determined (relative standard error above 1): "

@@ -10,6 +10,7 @@ kinematics, so every engine function (``simulate``, ``fit``, ``sweep``, ``linear
 - ``close_loop``: holonomic loop-closure constraints between two links (four-bar linkages, parallel mechanisms).
 """
 
+from ._identification import identify_from_torques as identify_from_torques
 from ._inertial import inertial_to_log_cholesky as inertial_to_log_cholesky
 from ._inertial import inertial_vector as inertial_vector
 from ._inertial import log_cholesky_to_inertial as log_cholesky_to_inertial
