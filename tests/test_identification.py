@@ -50,7 +50,7 @@ def test_ur5_torque_identification_matches_least_squares_on_pinocchios_regressor
     links = [ur5.tree.links[i] for i in ur5.tree.bodies]
     for s, j in [(0, 0), (1, 2), (3, 5)]:
         row = jnp.asarray(Yt[s, j])
-        se = res.stderr_of(lambda p: row @ jnp.concatenate([p[name] for name in links]))
+        se = res.stderr_of(lambda p, row=row: row @ jnp.concatenate([p[name] for name in links]))
         assert np.isclose(se, REF["test_stderr"][s, j], rtol=1e-6), (s, j, se, REF["test_stderr"][s, j])
     # an undetermined parameter has stderr inf
     assert np.isinf(np.concatenate([np.asarray(v) for v in res.stderr.values()])).any()

@@ -8,10 +8,10 @@ plus ``diag(q̇) d`` with viscous joint damping ``d``. Stacking ``N`` samples gi
 whose Jacobian is the stacked regressor itself. It never determines every entry of ``θ``: the identifiability
 analysis of ``jl.fit`` (``_identify``, the singular value decomposition of the stacked, column-scaled regressor)
 finds the null space, and the rank is the number of base parameters (the combinations the torques determine; 36
-for a six-joint arm such as the UR5). The estimate is the least-squares solution of least norm in the scaled
-coordinates (each column scaled to unit norm); its covariance ``σ̂² (YᵀWY)⁺`` with ``σ̂² = RSS/(N n − rank)``, standard errors (inf for an
-undetermined parameter, with a ``jl.IdentifiabilityWarning``) and ``stderr_of`` for any combination, as in
-``jl.fit``'s ``FitResult``.
+for a six-joint arm such as the UR5). The estimate is the least-squares solution of least
+norm in the scaled coordinates (each column scaled to unit norm); its covariance ``σ̂² (YᵀWY)⁺`` with
+``σ̂² = RSS/(N n − rank)``, standard errors (inf for an undetermined parameter, with a
+``jl.IdentifiabilityWarning``) and ``stderr_of`` for any combination, as in ``jl.fit``'s ``FitResult``.
 """
 
 from __future__ import annotations
