@@ -78,6 +78,7 @@ nav:
       - Constraints and multipliers: concepts/constraints.md
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
+      - Fitting: concepts/fitting.md
       - Devices: concepts/devices.md
   - API reference:
       - Dynamics: api/dynamics.md

@@ -386,19 +386,24 @@ def _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, report, unc,
     loose = tol._replace(gtol=max(tol.gtol, 1.0))
     dof_free = sh.n_resid - int(par.x0.size) - int(sh.s0.size)
     x, s, losses0, done0, code0, culprit, _ = solve.levenberg_marquardt(
-        opts, loose, R, par.x0, sh.s0, sh.data, dof=dof_free, report=None,
+        opts, loose, R, par.x0, sh.s0, sh.data, dof=dof_free, report=report,
         lin_fn=lambda x, s, data: lin_chain(x, s, data).lin, **common,
     )  # fmt: skip
     if code0 in (solve.DIVERGED, solve.NONFINITE):
         x, s = par.x0, sh.s0
+    # one step count and one cap for both passes, as the callback and progress see them
+    later = None if report is None else (lambda i, loss, x: report(done0 + i, loss, x))
+    common["steps"] = 0 if code0 == solve.CALLBACK else steps - done0
     E = cont.first_state_selection(free, n)
     fixed = jnp.asarray(E.sum(1) == 0)  # components of each trajectory's first state taken from the data
     first = jnp.arange(B * W) % W == 0
     s = jnp.where(first[:, None] & fixed[None, :], sh.s0, s)
     dof = sh.n_resid - int(par.x0.size) - B * E.shape[1]
     x, s, losses, done, code, culprit, cd, crit = cont.constrained_levenberg_marquardt(
-        opts, tol, lin_chain, x, s, sh.data, E, B, W, dof=dof, report=report, **common
+        opts, tol, lin_chain, x, s, sh.data, E, B, W, dof=dof, report=later, **common
     )
+    if code0 == solve.CALLBACK and code == solve.EXHAUSTED:
+        code = solve.CALLBACK
     z = None if E.shape[1] == 0 else s.reshape(B, W, -1)[:, 0] @ jnp.asarray(E, s.dtype)
     return _finish(
         par, sh, cd.lin, x, z, window_states(obs, plan, "state", s), crit, np.concatenate([losses0, losses]),

@@ -81,7 +81,8 @@ def test_recovers_double_pendulum_from_noisy_positions_and_velocities():
     # fewer steps, and at least as accurately.
     t, q, v = measure(double_pendulum_rhs(TRUE), [1.2, -0.6, 0.0, 0.0], 3.0, 0.01, 1e-3, seed=0)
     obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), jnp.asarray(v))
-    res = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True)
+    # free windows (continuity=False): the estimator L-BFGS fits, so that the two minima are the same
+    res = jl.fit(dp_model, START, obs, dt=0.01, steps=40, positive=True, continuity=False)
     assert res.optimizer == "levenberg_marquardt" and res.jacobian == "fwd" and res.converged
     assert max(rel_errors(res.params).values()) < 0.01, res.params
     assert res.losses.shape == (res.steps,) and res.steps < 40

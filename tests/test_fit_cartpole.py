@@ -123,10 +123,12 @@ def test_still_data_determine_nothing_with_any_optimizer(optimizer):
     # no force and the pole hanging still: the positions are pure noise, which no parameter moves by more than a
     # noise standard deviation. Whatever the optimizer, no parameter is reported as determined, and a fit that
     # says converged has not run away.
+    # free windows of 0.2 s (continuity=False): with continuity, the single 10 s motion from a fitted first state
+    # a noise level off the equilibrium oscillates at √(g/l), which "determines" l by the linearization alone
     obs = measure(10, seed=3, force=lambda t: 0.0)
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
-        res = fit(obs, unforced, optimizer=optimizer, steps=60)
+        res = fit(obs, unforced, optimizer=optimizer, steps=60, continuity=False)
     assert all(v != "determined" for v in res.identifiability.values()), res.identifiability
     ident = [w for w in rec if issubclass(w.category, jl.IdentifiabilityWarning)]
     assert ident and all(w.filename == __file__ for w in ident)
