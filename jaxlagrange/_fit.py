@@ -497,7 +497,7 @@ def _finish(par, sh, lin, x, s, states, crit, losses, done, code, culprit, name,
     g = par.unravel(jnp.asarray(2.0 * np.einsum("wmk,wm->k", X, np.asarray(lin.r)) / sh.n_obs))
     return FitResult(
         params=params,
-        losses=jnp.asarray(losses),
+        losses=jax.device_put(np.asarray(losses)),  # no program per length (jnp.asarray compiles one)
         loss=loss,
         steps=done,
         wall_time=time.perf_counter() - start,
