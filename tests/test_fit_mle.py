@@ -248,3 +248,15 @@ def test_observations_of_a_failed_simulation_are_refused():
     traj = jl.Trajectory(jnp.asarray(t), jnp.asarray(q), None, ok=np.array([True, False]), failed_at=np.array([-1, 5]))
     with pytest.raises(ValueError, match=r"observed: the trajectory is flagged ok=False \(batch index \(1,\)\)"):
         jl.fit(lambda p: Partial(oscillator, p), {"k": 1.0}, traj, dt=0.05)
+
+
+def test_continuity_needs_a_least_squares_optimizer():
+    # the optax loops fit free windows only: asking them for continuity is refused up front, and continuity must
+    # be a bool
+    t = np.arange(41) * 0.05
+    obs = jl.Trajectory(jnp.asarray(t), jnp.asarray(np.cos(t)[:, None]), None)
+    model = lambda p: Partial(oscillator, p)  # noqa: E731
+    with pytest.raises(ValueError, match="continuity=True needs optimizer='levenberg_marquardt'"):
+        jl.fit(model, {"k": 1.0}, obs, dt=0.05, optimizer="lbfgs", continuity=True)
+    with pytest.raises(ValueError, match="continuity must be True, False or None"):
+        jl.fit(model, {"k": 1.0}, obs, dt=0.05, continuity="yes")
