@@ -325,7 +325,7 @@ def fit(
     hook = _reporter(par, steps, progress, callback)
     unc = uncertainty is None or uncertainty
     if tied:
-        return _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, hook, unc, rcond, start)
+        return _fit_tied(par, sh, obs, plan, free, tol, name, steps, every, hook, unc, rcond, start)
     # → solver
     x, s, losses, done, code, culprit, lin = _solve(
         optimizer, name, R, par, sh, tol, steps=steps, every=every, learning_rate=learning_rate, report=hook
@@ -368,10 +368,12 @@ def _reporter(par, steps, progress, callback):
     return report
 
 
-def _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, report, unc, rcond, start):
+def _fit_tied(par, sh, obs, plan, free, tol, name, steps, every, report, unc, rcond, start):
     """Multiple shooting with continuity (``_continuity``): a first pass with the windows free (every window state
     fitted, a robust start for the states), then the constrained Levenberg–Marquardt from there, both on one
-    compiled Jacobian. Returns the ``FitResult`` of the constrained problem."""
+    compiled Jacobian (and no other program of the model: trials are linearized, not evaluated first, since a
+    second compile of a robot's residuals costs more than the tangents of its rejected trials). Returns the
+    ``FitResult`` of the constrained problem."""
     B, W, n = obs.q.shape[0], plan.starts.size, obs.q.shape[-1]
 
     def F(x, s, data):
@@ -386,7 +388,7 @@ def _fit_tied(par, sh, R, obs, plan, free, tol, name, steps, every, report, unc,
     loose = tol._replace(gtol=max(tol.gtol, 1.0))
     dof_free = sh.n_resid - int(par.x0.size) - int(sh.s0.size)
     x, s, losses0, done0, code0, culprit, _ = solve.levenberg_marquardt(
-        opts, loose, R, par.x0, sh.s0, sh.data, dof=dof_free, report=report,
+        opts, loose, None, par.x0, sh.s0, sh.data, dof=dof_free, report=report,
         lin_fn=lambda x, s, data: lin_chain(x, s, data).lin, **common,
     )  # fmt: skip
     if code0 in (solve.DIVERGED, solve.NONFINITE):

@@ -182,13 +182,14 @@ def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds
     Returns ``(x, s, losses (done,), done, code, culprit, lin)``: ``losses[i]`` is the loss before trial ``i`` (at
     the last accepted iterate), ``code`` why it stopped (``CONVERGED`` … ``NONFINITE``), ``culprit`` the entry of
     ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point. ``lin_fn``
-    replaces the compiled ``linearize(R, ...)`` (to share one compiled program with the continuity stage)."""
+    replaces the compiled ``linearize(R, ...)`` (to share one compiled program with the continuity stage); with
+    ``R=None`` too, every trial is linearized (no second program of the model to compile)."""
     if lin_fn is None:
         lin_fn = cached(lambda x, s, data: linearize(R, x, s, data))
     # many tangents: a rejected trial would waste them, so trials evaluate the residuals alone first
     rss_fn = (
         cached(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
-        if x0.size + (0 if s0 is None else s0.shape[1]) > 16
+        if R is not None and x0.size + (0 if s0 is None else s0.shape[1]) > 16
         else None
     )
     x, s = x0, s0
