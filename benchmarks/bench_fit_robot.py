@@ -78,10 +78,12 @@ def main():
         f"{res.continuity_defect}, {res.wall_time:.1f} s with compilation"
     )
 
-    # the regressor stacked over the true states: its rank (+ the dampings) is what the torques can determine
-    acc = jax.jit(jax.vmap(jl.accelerations(model(truth)), (0, 0, None)))
-    qs, vs = np.asarray(exact.q[::5]), np.asarray(exact.qdot[::5])
-    Y = np.asarray(jax.jit(jax.vmap(mb.regressor(base)))(qs, vs, acc(qs, vs, 0.0))).reshape(-1, 10 * len(links))
+    # the regressor stacked over the true states (accelerations by central differences of the exact velocities,
+    # saved at every step: no program of the actuated dynamics to compile): its rank (+ the dampings) is what the
+    # motion can determine
+    qdd = np.gradient(np.asarray(exact.qdot), args.dt, axis=0)
+    qs, vs, qdds = np.asarray(exact.q[::5]), np.asarray(exact.qdot[::5]), qdd[::5]
+    Y = np.asarray(jax.jit(jax.vmap(mb.regressor(base)))(qs, vs, qdds)).reshape(-1, 10 * len(links))
     s = np.linalg.svd(Y, compute_uv=False)
     rank = int(np.sum(s > 1e-9 * s[0]))
     k = 10 * len(links) + n
