@@ -93,7 +93,7 @@ def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: b
     Xt, rank_s = _profile(X, Z, rcond)
     p = np.asarray(p, np.float64)
     d = np.where(p != 0, np.abs(p), 1.0) if scale is None else np.asarray(scale, np.float64)
-    rel = np.where(p != 0, np.abs(p), 1.0)
+    magnitude = np.where(p != 0, np.abs(p), 1.0)  # of the relative standard errors
     if Xt.shape[0] < k:  # fewer residuals than parameters: zero rows complete the basis of directions
         Xt = np.concatenate([Xt, np.zeros((k - Xt.shape[0], k))])
     _, s, Vt = np.linalg.svd(Xt * d, full_matrices=False)
@@ -115,7 +115,7 @@ def uncertainty(X, Z, r, params, n_resid: int, rcond: float | None, converged: b
             msg, _ = _combination(v, names, "singular value", sv, "is barely determined by the data")
             messages.append(f"{msg} (singular value ≤ σ̂ = {sigma:.2g}: relative standard error ≥ 1)")
     se = np.sqrt(np.maximum(np.diag(pseudo), 0.0))
-    weak = ~undetermined & (se > rel)
+    weak = ~undetermined & (se > magnitude)
     if weak.any():
         messages.append(
             "weakly determined (relative standard error above 1): "
