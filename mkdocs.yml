@@ -79,6 +79,7 @@ nav:
       - Robots: concepts/robots.md
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
+      - Fitting: concepts/fitting.md
       - Devices: concepts/devices.md
       - Inputs, outputs and models: concepts/inputs-outputs.md
   - API reference:

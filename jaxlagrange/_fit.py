@@ -24,8 +24,10 @@ import numpy as np
 import optax
 import optimistix as optx
 
+from . import _continuity as cont
 from . import _fit_solve as solve
 from ._checks import check_dt, check_steps
+from ._compile_cache import cached
 from ._fit_result import Convergence, FitResult, warn_caller
 from ._identify import flat_names
 from ._identify import uncertainty as _uncertainty
@@ -156,8 +158,8 @@ def _tolerances(given) -> solve.Tolerances:
     if not isinstance(given, dict) or set(given) - set(solve.Tolerances._fields):
         raise ValueError(f"tolerances must be a dict with keys among {solve.Tolerances._fields}, got {given!r}")
     tol = solve.Tolerances(**given)
-    if not (tol.gtol >= 0 and tol.xtol >= 0 and tol.explode > 1):
-        raise ValueError(f"tolerances: gtol and xtol must be >= 0 and explode > 1, got {tol}")
+    if not (tol.gtol >= 0 and tol.xtol >= 0 and tol.explode > 1 and tol.ctol >= 0):
+        raise ValueError(f"tolerances: gtol, xtol and ctol must be >= 0 and explode > 1, got {tol}")
     return tol
 
 
@@ -197,26 +199,42 @@ def fit(
     rcond: float | None = None,
     tolerances: dict | None = None,
     controls=None,
+    continuity: bool | None = None,
     **simulate_options,
 ) -> FitResult:
-    """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories, by multiple shooting.
+    """Fit ``params`` so that ``model(params)`` reproduces the measured trajectories: by default the
+    maximum-likelihood estimate of the whole-trajectory output-error problem, by multiple shooting with
+    continuity (Bock's method).
 
-    The observations ``(t_i, q_i, q̇_i)`` are cut into windows of ``window`` intervals. Window ``j`` is simulated
-    with ``jl.simulate(model(params), q_sj, q̇_sj, t0=t_sj, dt=dt, ...)`` from its first observation ``s_j``, and
-    the loss is the weighted mean squared misfit at the observation times of all windows and trajectories,
+    The estimator: the observations ``(t_i, q_i, q̇_i)`` are the simulated motion plus independent Gaussian noise,
+    and the estimate minimizes the weighted squared misfit of the whole trajectory simulated from its first state,
 
-        ``loss = (1/N) Σ_{traj, j, i ∈ window j} [ Σ_a w_q,a (q_a(t_i) − q_a,i)² + w_q̇,a (q̇_a(t_i) − q̇_a,i)² ]``,
+        ``loss = (1/N) Σ_{traj, i} [ Σ_a w_q,a (q_a(t_i) − q_a,i)² + w_q̇,a (q̇_a(t_i) − q̇_a,i)² ]``,
 
-    that is ``loss = Σ r² / N_obs`` for the residual vector ``r = √w (simulated − observed)``, minimized by at
-    most ``steps`` optimizer steps inside one compiled loop.
+    that is ``loss = Σ r² / N_obs`` for the residual vector ``r = √w (simulated − observed)``: with the weights
+    ``(1/σ_q², 1/σ_q̇²)`` this is the maximum-likelihood estimate, the one single shooting (``window=None``) and
+    SciPy's ``least_squares`` on the same residuals find. The observations are cut into windows of ``window``
+    intervals, each simulated with ``jl.simulate(model(params), q_sj, q̇_sj, t0=t_sj, dt=dt, ...)`` from its own
+    state; with ``continuity`` (the default) those states are unknowns tied by the conditions "end of window
+    ``j`` = start of window ``j + 1``", enforced by a constrained Gauss–Newton step (``_continuity``) and met at
+    convergence (``FitResult.continuity_defect``). The minimum is then the single-shooting one, and so are the
+    covariance and standard errors; the windows only keep each simulation short while the iterates are far
+    off, which is what makes chaotic or unstable systems and poor starts tractable. With ``continuity=False``
+    the windows are free (each window its own experiment, its state fitted to its own data): a different and
+    weaker estimator, with much wider intervals, for records with gaps or separate experiments.
 
     Levenberg–Marquardt (the default) iterates on ``r`` with Jacobians by forward-mode autodiff through the
-    integrator. A window's free state affects only that window's residuals, so each step eliminates the states
-    window by window onto the parameters (a Schur complement, ``_fit_solve``): the cost grows linearly with the
-    number of windows. Measured on a chirp-driven cart-pole from positions only (``benchmarks/
-    bench_fit_cartpole.py``) it reaches the truth in about 10 steps, where L-BFGS after 200 is still several
-    standard errors off. With an optax optimizer (``"lbfgs"``, ``"adam"``) the loop runs ``steps`` updates;
-    ``progress``/``callback`` split it into calls of ``log_every`` steps.
+    integrator, eliminating the window states onto the parameters (condensing under the continuity conditions,
+    or a Schur complement for free windows): the cost grows linearly with the number of windows. Measured on a
+    chirp-driven cart-pole from positions only (``benchmarks/bench_fit_cartpole.py``) it reaches the truth in
+    about 10 steps, where L-BFGS after 200 is still several standard errors off. With an optax optimizer
+    (``"lbfgs"``, ``"adam"``) the loop runs ``steps`` updates on free windows; ``progress``/``callback`` split
+    it into calls of ``log_every`` steps.
+
+    Compiled programs are kept across calls (``_compile_cache``), keyed on the traced program: its operations,
+    shapes, dtypes and static values, the pytree structures, and the values of the constants the model
+    captures. A second fit of the same model structure to new data of the same shapes, even through a fresh
+    ``lambda p: jl.System(...)`` or from another ``params0``, compiles nothing.
 
     Every fit ends with the same check at the returned point, whatever the optimizer (``FitResult.convergence``):
     ``converged`` is True when the Gauss–Newton step from there is at most ``gtol`` standard errors long, else
@@ -239,12 +257,16 @@ def fit(
         optax transformation (it may use the extra ``value``, ``grad`` and ``value_fn`` arguments).
       steps: the most optimizer steps (Levenberg–Marquardt typically converges in 5–20 on these problems).
       method: integrator, as in ``jl.simulate``.
-      window: observation intervals per shooting window; ``None`` for a single window (single shooting).
+      window: observation intervals per shooting window; ``None`` for a single window (single shooting). With
+        continuity the estimate does not depend on it; shorter windows are more robust for chaotic or unstable
+        motion and far starts, at ``2n`` more unknowns per window.
       weights: ``(w_q, w_qdot)``, scalars or ``(n,)``; default ``(1, 1)``, or ``(1, 0)`` without ``observed.qdot``.
         With noise ``σ_q``, ``σ_q̇`` the maximum-likelihood choice is ``(1/σ_q², 1/σ_q̇²)``.
       free_initial: which window initial states are fitted too: ``"qdot"`` (velocities, started from finite
         differences of the observed positions), ``"state"`` (positions and velocities), ``None`` (all taken from
-        the observations). ``"auto"`` is ``"state"`` when ``observed.qdot`` is ``None``, else ``None``.
+        the observations). ``"auto"`` is ``"state"`` when ``observed.qdot`` is ``None``, else ``None``. With
+        continuity it applies to each trajectory's first state only (the later windows' states are fixed by the
+        conditions).
       positive: ``True``, or a pytree of bools like ``params0`` (a prefix is enough): those leaves are fitted as
         ``exp(u)``, so they stay positive and move by relative steps. Their initial values must be positive.
       learning_rate: peak step size of ``"adam"`` (in units of the parameters, or of their log).
@@ -257,10 +279,17 @@ def fit(
       tolerances: a dict overriding ``gtol=1e-2``, ``xtol=1e-10`` (the convergence criterion, see
         ``FitResult.convergence``) and ``explode=1e8`` (the factor by which a parameter may move from its start
         before the fit stops as diverged).
-      controls: the logged input, ``(S − 1, k)`` or ``(..., S − 1, k)`` with the batch axes of ``observed.q``:
-        row ``i`` is held from ``t_i`` to ``t_{i+1}`` (over whole integration steps, since every observation
-        interval is a multiple of ``dt``). The model's forces then take it, ``Q(q, qdot, t, u)``, as in
+      controls: the logged input, ``(R, k)`` or ``(..., R, k)`` with the batch axes of ``observed.q``, held
+        (zero-order hold) over whole integration steps. ``R = S − 1``: row ``i`` is held from ``t_i`` to
+        ``t_{i+1}`` (one row per observation interval). Otherwise ``R`` must divide the number of integration
+        steps ``(t[-1] − t[0])/dt``: row ``i`` is held over ``h = steps/R`` steps from ``t[0] + i·h·dt`` (an
+        input logged faster than the observations, up to one row per step of ``dt``); any other ``R`` is a
+        ``ValueError``. The model's forces then take it, ``Q(q, qdot, t, u)``, as in
         ``jl.simulate(..., controls=U)``.
+      continuity: ``None`` (default): ``True`` with the least-squares optimizers, ``False`` with the others.
+        ``True``: every window's full state is an unknown, tied to the end of the window before by the
+        continuity conditions (the maximum-likelihood estimate of the whole trajectory, see above; within each
+        trajectory of a batch, never across them). ``False``: free windows, each its own experiment.
       simulate_options: passed to ``jl.simulate`` (``constraints``, ``forces``, ``checkpoint``, ``solver``, ...).
 
     Returns:
@@ -275,60 +304,132 @@ def fit(
     tol = _tolerances(tolerances)
     # observations → window plan → parameters → residual function
     obs = observations(observed)
-    plan = window_plan(grid_indices(obs.t, dt), window)
+    grid = grid_indices(obs.t, dt)
+    plan = window_plan(grid, window)
     n = obs.q.shape[-1]
     w_q, w_v = _weights(weights, n, obs.has_qdot, obs.dtype)
     free = free_states(free_initial, obs.has_qdot)
     par = parametrization(params0, positive, obs.dtype)
     _check_model(model, par.params(par.x0), n, obs.dtype)
-    knots = control_knots(controls, obs, plan)
+    knots = control_knots(controls, obs, plan, grid)
+    name = optimizer_name(optimizer, int(par.x0.size))
+    tied = _continuity_option(continuity, name, plan)
     sh = shooting(
-        model, obs, plan, w_q, w_v, free, dt=dt, method=method, controls=knots, simulate_options=simulate_options
-    )
+        model, obs, plan, w_q, w_v, free, dt=dt, method=method, controls=knots, simulate_options=simulate_options,
+        continuity=tied,
+    )  # fmt: skip
 
     def R(x, s, data):
         return sh.residuals(par.params(x), s, data)
 
+    hook = _reporter(par, steps, progress, callback)
+    unc = uncertainty is None or uncertainty
+    if tied:
+        return _fit_tied(par, sh, obs, plan, free, tol, name, steps, every, hook, unc, rcond, start)
     # → solver
-    name = optimizer_name(optimizer, int(par.x0.size))
     x, s, losses, done, code, culprit, lin = _solve(
-        optimizer, name, R, par, sh, tol, steps=steps, every=every, learning_rate=learning_rate,
-        progress=progress, callback=callback,
-    )  # fmt: skip
+        optimizer, name, R, par, sh, tol, steps=steps, every=every, learning_rate=learning_rate, report=hook
+    )
     # → convergence and uncertainty at the returned point
+    if lin is None:
+        lin = cached(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
+    dof = sh.n_resid - int(x.size) - (0 if s is None else int(s.size))
+    crit = solve.criterion_jit(lin, x, s, dof)
     return _finish(
-        par, sh, obs, plan, free, R, x, s, lin, losses, done, code, culprit, name, tol,
-        uncertainty=uncertainty is None or uncertainty, rcond=rcond, start=start,
+        par, sh, lin, x, s, window_states(obs, plan, free, s), crit, losses, done, code, culprit, name, tol,
+        uncertainty=unc, rcond=rcond, start=start,
     )  # fmt: skip
 
 
-def _solve(optimizer, name, R, par, sh, tol, *, steps, every, learning_rate, progress, callback):
-    """Run the chosen solver from ``(par.x0, sh.s0)``; returns ``(x, s, losses, done, code, culprit, lin)`` (``lin``
-    the Jacobian at the returned point when the solver has it, else ``None``)."""
-    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
-    watch = progress or callback is not None
+def _continuity_option(continuity, name: str, plan) -> bool:
+    """Whether the windows are tied: ``continuity`` (``None``: with the least-squares solvers, which are the ones
+    that enforce it), and only with more than one window."""
+    if continuity is not None and not isinstance(continuity, (bool, np.bool_)):
+        raise ValueError(f"continuity must be True, False or None, got {continuity!r}")
+    if continuity and name not in _LEAST_SQUARES:
+        raise ValueError(
+            f"continuity=True needs optimizer='levenberg_marquardt' or 'gauss_newton' (got {name!r}): pass "
+            "continuity=False (free windows) or window=None (single shooting)"
+        )
+    on = name in _LEAST_SQUARES if continuity is None else bool(continuity)
+    return on and plan.starts.size > 1
+
+
+def _reporter(par, steps, progress, callback):
+    """``report(i, loss, x) -> stop`` for progress and the callback, or ``None`` without either."""
+    if not (progress or callback is not None):
+        return None
 
     def report(i, loss, x):
         if progress:
             print(f"fit: step {int(i)}/{steps}  loss {float(loss):.6g}", flush=True)
         return np.bool_(callback is not None and bool(callback(int(i), float(loss), par.unravel(par.values(x)))))
 
+    return report
+
+
+def _fit_tied(par, sh, obs, plan, free, tol, name, steps, every, report, unc, rcond, start):
+    """Multiple shooting with continuity (``_continuity``): a first pass with the windows free (every window state
+    fitted, a robust start for the states), then the constrained Levenberg–Marquardt from there, both on one
+    compiled Jacobian (and no other program of the model: trials are linearized, not evaluated first, since a
+    second compile of a robot's residuals costs more than the tangents of its rejected trials). Returns the
+    ``FitResult`` of the constrained problem."""
+    B, W, n = obs.q.shape[0], plan.starts.size, obs.q.shape[-1]
+
+    def F(x, s, data):
+        return sh.outputs(par.params(x), s, data)
+
+    lin_chain = cached(lambda x, s, data: cont.linearize_chain(F, x, s, data))
+    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
+    opts = solve.LevenbergMarquardt(gauss_newton=name == "gauss_newton")
+    common = {"steps": steps, "n_obs": sh.n_obs, "bounds": bounds, "every": every}
+    # free windows first, to a loose tolerance (one standard error of that estimator): short simulations from
+    # states fitted to their own window stay near the data however far params0 is
+    loose = tol._replace(gtol=max(tol.gtol, 1.0))
+    dof_free = sh.n_resid - int(par.x0.size) - int(sh.s0.size)
+    x, s, losses0, done0, code0, culprit, _ = solve.levenberg_marquardt(
+        opts, loose, None, par.x0, sh.s0, sh.data, dof=dof_free, report=report,
+        lin_fn=lambda x, s, data: lin_chain(x, s, data).lin, **common,
+    )  # fmt: skip
+    if code0 in (solve.DIVERGED, solve.NONFINITE):
+        x, s = par.x0, sh.s0
+    # one step count and one cap for both passes, as the callback and progress see them
+    later = None if report is None else (lambda i, loss, x: report(done0 + i, loss, x))
+    common["steps"] = 0 if code0 == solve.CALLBACK else steps - done0
+    E = cont.first_state_selection(free, n)
+    fixed = jnp.asarray(E.sum(1) == 0)  # components of each trajectory's first state taken from the data
+    first = jnp.arange(B * W) % W == 0
+    s = jnp.where(first[:, None] & fixed[None, :], sh.s0, s)
+    dof = sh.n_resid - int(par.x0.size) - B * E.shape[1]
+    x, s, losses, done, code, culprit, cd, crit = cont.constrained_levenberg_marquardt(
+        opts, tol, lin_chain, x, s, sh.data, E, B, W, dof=dof, report=later, **common
+    )
+    if code0 == solve.CALLBACK and code == solve.EXHAUSTED:
+        code = solve.CALLBACK
+    z = None if E.shape[1] == 0 else s.reshape(B, W, -1)[:, 0] @ jnp.asarray(E, s.dtype)
+    return _finish(
+        par, sh, cd.lin, x, z, window_states(obs, plan, "state", s), crit, np.concatenate([losses0, losses]),
+        done0 + done, code, culprit, name, tol, uncertainty=unc, rcond=rcond, start=start,
+    )  # fmt: skip
+
+
+def _solve(optimizer, name, R, par, sh, tol, *, steps, every, learning_rate, report):
+    """Run the chosen solver from ``(par.x0, sh.s0)``; returns ``(x, s, losses, done, code, culprit, lin)`` (``lin``
+    the Jacobian at the returned point when the solver has it, else ``None``)."""
+    bounds = solve.Bounds(par.x0, jnp.asarray(par.log), tol.explode)
     common = {"steps": steps, "n_obs": sh.n_obs}
     if isinstance(optimizer, optx.AbstractGaussNewton):
-        hook = report if watch else None
-        out = solve.optimistix_loop(optimizer, R, par.x0, sh.s0, sh.data, report=hook, every=every, **common)
+        out = solve.optimistix_loop(optimizer, R, par.x0, sh.s0, sh.data, report=report, every=every, **common)
         return (*out, None)
     if name in _LEAST_SQUARES:
         opts = solve.LevenbergMarquardt(gauss_newton=name == "gauss_newton")
         dof = sh.n_resid - int(par.x0.size) - (0 if sh.s0 is None else int(sh.s0.size))
         return solve.levenberg_marquardt(
-            opts, tol, R, par.x0, sh.s0, sh.data, dof=dof, bounds=bounds, report=report if watch else None,
-            every=every, **common,
+            opts, tol, R, par.x0, sh.s0, sh.data, dof=dof, bounds=bounds, report=report, every=every, **common,
         )  # fmt: skip
     transform = {"lbfgs": default_optimizer, "adam": lambda: adam_optimizer(steps, learning_rate)}.get(name)
     transform = optimizer if transform is None else transform()
-    hook = report if watch else None
-    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, every=every, report=hook, **common)
+    out = solve.optax_loop(transform, R, par.x0, sh.s0, sh.data, bounds=bounds, every=every, report=report, **common)
     return (*out, None)
 
 
@@ -367,28 +468,27 @@ def _reason(code: int, culprit: int, par: Parametrization, x, names, explode: fl
     )
 
 
-def _finish(
-    par, sh, obs, plan, free, R, x, s, lin, losses, done, code, culprit, name, tol, *, uncertainty, rcond, start
-):
-    """Convergence, warnings and uncertainty at the returned ``(x, s)``, from its residuals and Jacobian alone."""
-    if lin is None:
-        lin = jax.jit(lambda x, s, data: solve.linearize(R, x, s, data))(x, s, sh.data)
+def _finish(par, sh, lin, x, s, states, crit, losses, done, code, culprit, name, tol, *, uncertainty, rcond, start):
+    """Convergence, warnings and uncertainty at the returned ``(x, s)``, from its residuals and Jacobian ``lin``
+    alone (with continuity: the condensed ones, ``s`` the free part of each trajectory's first state) and the
+    criterion's values ``crit`` (``(offset, step)``, or ``(offset, step, defect)`` with continuity)."""
     loss = float(jnp.sum(lin.r**2)) / sh.n_obs
     if not np.isfinite(loss):
         raise ValueError(f"the loss at params0 is not finite ({loss}): check params0, dt and the model")
-    dof = sh.n_resid - int(x.size) - (0 if s is None else int(s.size))
-    offset, step = solve.criterion_jit(lin, x, s, dof)
     params = par.params(x)
     names = flat_names(params)
     why = _reason(code, culprit, par, x, names, tol.explode)
-    conv = Convergence(float(offset), float(step), tol.gtol, tol.xtol, why)
+    tied = len(crit) == 3
+    extra = (float(crit[2]), tol.ctol) if tied else ()
+    conv = Convergence(float(crit[0]), float(crit[1]), tol.gtol, tol.xtol, why, *extra)
     X = np.asarray(lin.X)
     _warn_unused(params, np.linalg.norm(X.reshape(-1, X.shape[-1]), axis=0))
     if not conv.met:
+        gap = f", and the largest continuity defect is {conv.defect:.3g} relative (ctol {conv.ctol:g})" if tied else ""
         warn_caller(
             f"jl.fit did not converge ({conv.reason}, after {done} {name} steps): the Gauss–Newton step from the "
             f"returned point is {conv.offset:.3g} standard errors long (gtol {conv.gtol:g}) and changes an unknown "
-            f"by {conv.step:.3g} relative (xtol {conv.xtol:g}). Its standard errors are computed away from an "
+            f"by {conv.step:.3g} relative (xtol {conv.xtol:g}){gap}. Its standard errors are computed away from an "
             f"optimum. {_advice(conv.reason, name)}."
         )
     unc = {}
@@ -399,16 +499,18 @@ def _finish(
     g = par.unravel(jnp.asarray(2.0 * np.einsum("wmk,wm->k", X, np.asarray(lin.r)) / sh.n_obs))
     return FitResult(
         params=params,
-        losses=jnp.asarray(losses),
+        losses=jax.device_put(np.asarray(losses)),  # no program per length (jnp.asarray compiles one)
         loss=loss,
         steps=done,
         wall_time=time.perf_counter() - start,
         grad_norm=jax.tree_util.tree_map(lambda v: float(jnp.linalg.norm(jnp.ravel(v))), g),
-        initial_states=window_states(obs, plan, free, s),
+        initial_states=states,
         optimizer=name,
         jacobian="fwd",
         converged=conv.met,
         convergence=conv,
+        continuity=tied,
+        continuity_defect=conv.defect if tied else None,
         **unc,
     )
 

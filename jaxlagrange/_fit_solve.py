@@ -32,6 +32,7 @@ import optax
 import optimistix as optx
 from jax.experimental import io_callback
 
+from ._compile_cache import cached
 from ._linalg import spd_solve
 from ._pytree import combine, partition
 
@@ -40,11 +41,13 @@ class Tolerances(NamedTuple):
     """The convergence criterion (``jl.FitResult.convergence``): converged when the Gauss–Newton step from the
     returned point is at most ``gtol`` standard errors long (``‖Jδ‖/σ̂ ≤ gtol``) or changes no unknown by more
     than ``xtol`` relative (``|δᵢ| ≤ xtol (|xᵢ| + 1)``). A parameter that grows or shrinks by more than the factor
-    ``explode`` from its start stops the fit as diverged."""
+    ``explode`` from its start stops the fit as diverged. With continuity, the largest relative continuity defect
+    must also be at most ``ctol`` (``_continuity.relative_defect``)."""
 
     gtol: float = 1e-2
     xtol: float = 1e-10
     explode: float = 1e8
+    ctol: float = 1e-6
 
 
 class LevenbergMarquardt(NamedTuple):
@@ -166,7 +169,7 @@ class Bounds(NamedTuple):
 RUNNING, CONVERGED, EXHAUSTED, CALLBACK, STALLED, DIVERGED, NONFINITE = range(7)
 
 
-def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds, report, every):
+def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds, report, every, lin_fn=None):
     """Up to ``steps`` Levenberg–Marquardt trials on the structured residuals.
 
     The loop runs on the host around the compiled residuals with their Jacobian (``linearize``) and the model-free
@@ -178,12 +181,15 @@ def levenberg_marquardt(opts, tol, R, x0, s0, data, *, steps, n_obs, dof, bounds
 
     Returns ``(x, s, losses (done,), done, code, culprit, lin)``: ``losses[i]`` is the loss before trial ``i`` (at
     the last accepted iterate), ``code`` why it stopped (``CONVERGED`` … ``NONFINITE``), ``culprit`` the entry of
-    ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point."""
-    lin_fn = jax.jit(lambda x, s, data: linearize(R, x, s, data))
+    ``x`` that exploded when ``code == DIVERGED``, and ``lin`` the ``Linear`` at the returned point. ``lin_fn``
+    replaces the compiled ``linearize(R, ...)`` (to share one compiled program with the continuity stage); with
+    ``R=None`` too, every trial is linearized (no second program of the model to compile)."""
+    if lin_fn is None:
+        lin_fn = cached(lambda x, s, data: linearize(R, x, s, data))
     # many tangents: a rejected trial would waste them, so trials evaluate the residuals alone first
     rss_fn = (
-        jax.jit(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
-        if x0.size + (0 if s0 is None else s0.shape[1]) > 16
+        cached(lambda x, s, data: jnp.sum(R(x, s, data) ** 2))
+        if R is not None and x0.size + (0 if s0 is None else s0.shape[1]) > 16
         else None
     )
     x, s = x0, s0
@@ -269,8 +275,8 @@ def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, every, repor
 
     value_and_grad = jax.value_and_grad(objective)
 
-    @jax.jit
-    def run(y, opt_state, best, data, count):
+    @cached
+    def run(y, opt_state, best, data, count, bounds):
         def cond(c):
             return (c[0] < count) & (c[5] == RUNNING)
 
@@ -296,7 +302,7 @@ def optax_loop(optimizer, R, x0, s0, data, *, steps, n_obs, bounds, every, repor
     history, done, code, culprit, due = [], 0, RUNNING, 0, every
     while done < steps and code == RUNNING:
         count = min(chunk, steps - done, due - done if report is not None else steps)
-        i, y, opt_state, losses, best, code, culprit = run(y, opt_state, best, data, count)
+        i, y, opt_state, losses, best, code, culprit = run(y, opt_state, best, data, count, bounds)
         i, code, culprit = int(i), int(code), int(culprit)
         history.append(np.asarray(losses[:i]))
         done += i
@@ -318,7 +324,7 @@ def optimistix_loop(solver, R, x0, s0, data, *, steps, n_obs, report, every):
     def fn(y, data):
         return R(y[0], y[1], data).ravel(), None
 
-    @jax.jit
+    @cached
     def run(y0, data):
         f_struct, aux_struct = jax.eval_shape(fn, y0, data)
         state = solver.init(fn, y0, data, {"jac": "fwd"}, f_struct, aux_struct, frozenset())

@@ -40,6 +40,13 @@ def observations(observed: Trajectory) -> Observations:
         raise ValueError(  # noqa: TRY004 (bad input is a ValueError throughout the library)
             f"observed must be a jl.Trajectory(t, q, qdot), got {type(observed).__name__}"
         )
+    if observed.ok is not None and not np.all(np.asarray(observed.ok)):
+        bad = np.argwhere(~np.asarray(observed.ok, bool))
+        where = f" (batch index {tuple(int(i) for i in bad[0])})" if bad.size else ""
+        raise ValueError(
+            f"observed: the trajectory is flagged ok=False{where}: its states after the failure are not a motion "
+            "of the system; fit the valid part (observed.failed_at says where it failed) or other data"
+        )
     t = np.asarray(observed.t, dtype=float)
     q = jnp.asarray(observed.q)
     dtype = q.dtype if jnp.issubdtype(q.dtype, jnp.floating) else jnp.result_type(float)
@@ -151,57 +158,99 @@ def weights(weights, n: int, has_qdot: bool, dtype):
     return out
 
 
-def control_knots(controls, obs: Observations, plan: WindowPlan):
-    """The logged input as knots of the windows' simulations: ``controls (..., S − 1, k)`` holds one row per
-    observation interval, held from ``t_i`` to ``t_{i+1}``; window ``j``'s save interval ``a`` (``stride`` steps)
-    lies in observation interval ``i`` when ``offsets[j, i] ≤ a < offsets[j, i + 1]``. Returns ``(B·W, n_saves,
-    k)``, or ``None`` without controls; ``ValueError`` for a shape that does not match the observations."""
+def control_knots(controls, obs: Observations, plan: WindowPlan, k: np.ndarray):
+    """The logged input as knots of the windows' simulations, ``(B·W, K, k)`` held over ``sim_steps / K`` steps
+    each, or ``None`` without controls. ``controls (..., R, k)``:
+
+    - ``R = S − 1``: one row per observation interval, held from ``t_i`` to ``t_{i+1}``; window ``j``'s save
+      interval ``a`` (``stride`` steps) lies in observation interval ``i`` when ``offsets[j, i] ≤ a <
+      offsets[j, i + 1]``;
+    - else ``R`` must divide the ``k[-1] − k[0]`` integration steps of the record: row ``i`` is held over the
+      steps ``i·h … (i + 1)·h − 1`` from ``t_0``, ``h`` steps of ``dt`` each (an input logged faster than the
+      observations, down to every step); the windows' knots are then ``gcd(h, stride)`` steps long.
+
+    ``ValueError`` for any other ``R`` or batch axes that do not match the observations."""
     if controls is None:
         return None
     U = np.asarray(controls, dtype=float)
     B, S, _ = obs.q.shape
-    if U.ndim < 2 or U.shape[-2] != S - 1:
+    total = int(k[-1] - k[0])
+    rows = U.shape[-2] if U.ndim >= 2 else 0
+    if U.ndim < 2 or not (rows == S - 1 or (rows > 0 and total % rows == 0)):
         raise ValueError(
             f"controls must have shape (..., S − 1, k) = (..., {S - 1}, k), one row per observation interval held "
-            f"until the next observation, got {U.shape}"
+            f"until the next observation, or (..., R, k) with R dividing the {total} integration steps of dt "
+            f"(one row every {total}/R steps), got {U.shape}"
         )
     try:
-        U = np.broadcast_to(U, (*obs.batch, *U.shape[-2:])).reshape(B, S - 1, U.shape[-1])
+        U = np.broadcast_to(U, (*obs.batch, *U.shape[-2:])).reshape(B, rows, U.shape[-1])
     except ValueError:
         raise ValueError(f"the batch axes of controls {U.shape[:-2]} do not match observed.q's {obs.batch}") from None
     if not np.all(np.isfinite(U)):
         raise ValueError("controls contains non-finite values (NaN or inf)")
-    saves = np.arange(plan.n_saves)
-    inside = np.where(plan.mask, plan.offsets, np.iinfo(np.int64).max)  # masked entries never start an interval
-    interval = np.stack([np.searchsorted(o, saves, side="right") - 1 for o in inside])  # (W, n_saves)
-    rows = np.minimum(plan.starts[:, None] + np.clip(interval, 0, None), S - 2)
-    return jnp.asarray(U[:, rows].reshape(B * plan.starts.size, plan.n_saves, -1), obs.dtype)
+    W = plan.starts.size
+    if rows == S - 1:
+        saves = np.arange(plan.n_saves)
+        inside = np.where(plan.mask, plan.offsets, np.iinfo(np.int64).max)  # masked entries never start an interval
+        interval = np.stack([np.searchsorted(o, saves, side="right") - 1 for o in inside])  # (W, n_saves)
+        idx = np.minimum(plan.starts[:, None] + np.clip(interval, 0, None), S - 2)
+        K = plan.n_saves
+    else:
+        h = total // rows
+        g = math.gcd(h, plan.stride)
+        K = plan.n_saves * plan.stride // g
+        step = (k[plan.starts] - k[0])[:, None] + g * np.arange(K)[None, :]
+        idx = np.minimum(step // h, rows - 1)  # past the record's end (a short last window): the last row
+    return jnp.asarray(U[:, idx].reshape(B * W, K, -1), obs.dtype)
 
 
 class Shooting(NamedTuple):
     """The residual function and what it needs. ``residuals(params, s, data) -> (B·W, m)``: one row of weighted
     misfits per window (zero where masked), for the free window states ``s (B·W, d)`` (``[q0, q̇0]``, ``q̇0`` or
     ``None``). ``s0`` the starting states; ``n_obs`` the loss normalization (``loss = Σ r² / n_obs``); ``n_resid``
-    the number of residuals that carry data."""
+    the number of residuals that carry data. ``outputs(params, s, data) -> (r, e)`` adds each window's state at
+    its last observation, ``e (B·W, 2n)`` (``[q, q̇]``), for the continuity conditions."""
 
     residuals: object
     data: dict
     s0: jax.Array | None
     n_obs: float
     n_resid: int
+    outputs: object = None
 
 
 def shooting(
-    model, obs: Observations, plan: WindowPlan, w_q, w_v, free, *, dt, method, controls=None, simulate_options
+    model,
+    obs: Observations,
+    plan: WindowPlan,
+    w_q,
+    w_v,
+    free,
+    *,
+    dt,
+    method,
+    controls=None,
+    simulate_options,
+    continuity: bool = False,
 ) -> Shooting:
     """Build the multiple-shooting residuals ``r_j = √w (simulated − observed)`` of every window ``j``; ``controls``
-    are the windows' knots (``control_knots``) or ``None``."""
+    are the windows' knots (``control_knots``) or ``None``.
+
+    ``continuity=True``: every window's state is the full ``[q, q̇]`` (``s (B·W, 2n)``), to be tied to the end of
+    the window before by the continuity conditions (``_continuity``); ``free`` then says only which components of
+    each trajectory's first state are unknowns. A window boundary's observation is then counted once, as the end
+    of the window before, so that the loss is the single-shooting one."""
     B, _, n = obs.q.shape
     W = plan.starts.size
     has_v = obs.has_qdot
     q_start, v_start = obs.q[:, plan.starts].reshape(B * W, n), obs.v[:, plan.starts].reshape(B * W, n)
     mask = np.asarray(plan.mask, float)
     mask[:, 0] = 0.0 if free is None else 1.0  # an observed start fits itself exactly
+    if continuity:
+        mask[1:, 0] = 0.0  # the end of the window before observes it
+        free_s = "state"
+    else:
+        free_s = free
     data = {
         "q": obs.q[:, plan.idx].reshape(B * W, -1, n),  # (B·W, w+1, n)
         "v": obs.v[:, plan.idx].reshape(B * W, -1, n) if has_v else None,
@@ -213,16 +262,17 @@ def shooting(
         "w_q": jnp.asarray(w_q),
         "w_v": jnp.asarray(w_v),
         "u": controls,
+        "end": jnp.tile(jnp.asarray(plan.offsets[:, -1]), B),
     }
-    s0 = {"state": jnp.concatenate([q_start, v_start], -1), "qdot": v_start, None: None}[free]
+    s0 = {"state": jnp.concatenate([q_start, v_start], -1), "qdot": v_start, None: None}[free_s]
     n_obs = B * float(mask.sum())
     n_resid = int(n_obs) * (int(np.count_nonzero(w_q)) + (int(np.count_nonzero(w_v)) if has_v else 0))
     sim_steps = plan.n_saves * plan.stride
 
-    def residuals(params, s, data):
+    def outputs(params, s, data):
         L = model(params)
-        q0 = s[:, :n] if free == "state" else data["q_start"]
-        v0 = {"state": lambda: s[:, n:], "qdot": lambda: s, None: lambda: data["v_start"]}[free]()
+        q0 = s[:, :n] if free_s == "state" else data["q_start"]
+        v0 = {"state": lambda: s[:, n:], "qdot": lambda: s, None: lambda: data["v_start"]}[free_s]()
 
         def one(q0, v0, t0, u):
             tr = simulate(
@@ -237,9 +287,13 @@ def shooting(
         r = [(jnp.sqrt(data["w_q"]) * (take(qs, data["offsets"]) - data["q"]) * m).reshape(B * W, -1)]
         if data["v"] is not None:
             r.append((jnp.sqrt(data["w_v"]) * (take(vs, data["offsets"]) - data["v"]) * m).reshape(B * W, -1))
-        return jnp.concatenate(r, axis=1)
+        ends = jnp.concatenate([take(qs, data["end"]), take(vs, data["end"])], -1)
+        return jnp.concatenate(r, axis=1), ends
 
-    return Shooting(residuals, data, s0, n_obs, n_resid)
+    def residuals(params, s, data):
+        return outputs(params, s, data)[0]
+
+    return Shooting(residuals, data, s0, n_obs, n_resid, outputs)
 
 
 def window_states(obs: Observations, plan: WindowPlan, free, s) -> Trajectory:

@@ -15,6 +15,7 @@ kinematics, so every engine function (``simulate``, ``fit``, ``sweep``, ``linear
 from ._frames import frame_jacobian as frame_jacobian
 from ._frames import frame_placement as frame_placement
 from ._frames import inverse_dynamics as inverse_dynamics
+from ._identification import identify_from_torques as identify_from_torques
 from ._inertial import inertial_to_log_cholesky as inertial_to_log_cholesky
 from ._inertial import inertial_vector as inertial_vector
 from ._inertial import log_cholesky_to_inertial as log_cholesky_to_inertial
