@@ -52,6 +52,22 @@ choice                            rule (and why)
                                   segments 1.6 against 2.3-2.4 ms flat at 1000 steps and 0.48 against 0.72 ms at
                                   300 (side by side), compile +0.2-0.3 CPU-s; the same at 3000 steps (9.3-9.7 ms
                                   both) and for 64 trajectories (22 ms both).
+``tree_backend``: a kinematic     ``"unrolled"`` (``multibody/_recursive``: Newton–Euler on scalar entries, the
+tree's ``M q̈ = f``                constant geometry folded at trace time) while coordinates × links ≤
+                                  ``_UNROLLED_BUDGET``, else ``"loops"`` (``multibody/_tree``: CRBA and RNEA as
+                                  scans and masked products over array data, a program that does not grow with the
+                                  tree), and for unconstrained ``q̈`` of a tree of ``_ARTICULATED_MIN_N``
+                                  coordinates or more without a free joint, ``"articulated"`` (the articulated-body
+                                  algorithm on the loops, O(N) per state). Measured side by side (batch 4096, one
+                                  device, load 4–10, so ± a factor 2): the double pendulum (2 × 3) unrolled 0.17
+                                  against 3.6 µs per state, compile 1.0 against 5.0 s; the UR5 (6 × 11) unrolled
+                                  0.7 against 4–10 µs, but its 200-step ``simulate`` compiled 2 min 11 s unrolled
+                                  against 12 s on the loops, and the unrolled rollout gradient did not finish in
+                                  the time the loops took (98 s); the Solo 12 (19 × 18) and a chain of 64 compile
+                                  in 9–13 s on the loops (minutes unrolled). So the unrolled route is kept for the
+                                  smallest trees only. The articulated-body threshold, chains of N joints at
+                                  batch 1024 (load 2): CRBA + Cholesky against ABA 11.8 against 13.0 µs at N = 16,
+                                  37 against 34 at N = 32, 335 against 114 at N = 64.
 ================================  ==================================================================================
 
 A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop.
@@ -73,10 +89,10 @@ _ENTRIES_MAX = 6
 _ENTRIES_BUDGET = 400
 # A kinematic tree's Newton–Euler terms are unrolled on scalar entries (``multibody/_recursive``) while
 # coordinates × links stays within this budget, and evaluated by loops over the links (``multibody/_tree``) beyond.
-_UNROLLED_BUDGET = 72
+_UNROLLED_BUDGET = 16
 # Unconstrained motion of a tree with at least this many coordinates (and no free joint) takes the articulated-body
 # algorithm (O(N) per state) instead of forming M and solving (O(N³)).
-_ARTICULATED_MIN_N = 16
+_ARTICULATED_MIN_N = 32
 # Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.
 _FAST_MIN_BATCH = 16
 # Reverse mode keeps one carried state per step (a flat scan of checkpointed steps) while they fit in this many
