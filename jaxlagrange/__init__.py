@@ -55,6 +55,8 @@ if TYPE_CHECKING:
     from ._plot import animate as animate
     from ._plot import plot_fit as plot_fit
     from ._plot import plot_trajectory as plot_trajectory
+    from ._events import Event as Event
+    from ._events import EventRecord as EventRecord
     from ._poincare import PoincareSection as PoincareSection
     from ._poincare import poincare_section as poincare_section
     from ._progress import AbstractProgressMeter as AbstractProgressMeter
@@ -109,6 +111,8 @@ _NAMES = {
     "accelerations": "._motion",
     "constraint_forces": "._motion",
     "multipliers": "._motion",
+    "Event": "._events",
+    "EventRecord": "._events",
     "PoincareSection": "._poincare",
     "poincare_section": "._poincare",
     "animate": "._plot",

@@ -30,7 +30,7 @@ from ._checks import (
     check_time_grid,
 )
 from ._constraints import on_surface
-from . import _route
+from . import _events, _route
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
@@ -110,29 +110,42 @@ def _knot(U, k, hold: int):
     return jax.lax.dynamic_index_in_dim(U, k // hold, axis=U.ndim - 2, keepdims=False)
 
 
-@functools.partial(jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh", "hold"))
-def _run(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, mesh, hold):
+@functools.partial(
+    jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh", "hold", "ev_static")
+)
+def _run(
+    data, state, failed, k0, t0, dt, U, ev_data=None, rec=None, *, static, integrator, steps, save_every, plan, mesh,
+    hold, ev_static=None
+):
     """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
     1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves.
     ``U``: the controls (``None``, ``(K, k)`` or ``(B, K, k)``), knot ``j`` held over the ``hold`` steps from
-    ``j · hold``.
+    ``j · hold``. ``ev_data``/``ev_static``: the events (partitioned), ``rec`` their carried record
+    (``_events.empty_record``), both ``None`` without events: the program is then the one without events.
 
     With a ``mesh``, the batch axis is split over its devices (``shard_map``): each device integrates its own
     trajectories with the same per-element program, so the results are those of one device.
     """
     local = functools.partial(
-        _run_local, static=static, integrator=integrator, steps=steps, save_every=save_every, plan=plan, hold=hold
+        _run_local,
+        static=static,
+        integrator=integrator,
+        steps=steps,
+        save_every=save_every,
+        plan=plan,
+        hold=hold,
+        ev_static=ev_static,
     )
     if mesh is None:
-        return local(data, state, failed, k0, t0, dt, U)
+        return local(data, state, failed, k0, t0, dt, U, ev_data, rec)
     split, same = PartitionSpec(_BATCH), PartitionSpec()
     return jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(same, split, split, same, same, same, split if U is not None and U.ndim == 3 else same),
-        out_specs=(split, split, split, split),
+        in_specs=(same, split, split, same, same, same, split if U is not None and U.ndim == 3 else same, same, split),
+        out_specs=(split, split, split, split, split),
         check_vma=False,
-    )(data, state, failed, k0, t0, dt, U)
+    )(data, state, failed, k0, t0, dt, U, ev_data, rec)
 
 
 def _columns(x) -> tuple:
@@ -169,9 +182,12 @@ def _all_finite(x):
     return jnp.all(jnp.isfinite(x), axis=-1)
 
 
-def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps, save_every, plan, hold):
+def _run_local(
+    data, state, failed, k0, t0, dt, U, ev_data, rec, *, static, integrator, steps, save_every, plan, hold, ev_static
+):
     # the route (``_route.decide``) is already in the problem: its route, fast_math and staged
     problem = combine(data, static)
+    events = None if ev_static is None else combine(ev_data, ev_static)
     n_saves = steps // save_every
     block, chunk = plan.block, plan.chunk
     fast = problem.fast_math
@@ -203,8 +219,43 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
     def sides(s):  # (q, q̇) in the state's own layout: (B, n) arrays, or (B,) columns on the entry route
         return jax.vmap(lambda x: integrator.observe(problem, x))(s)
 
+    def cut_at_events(s, s_new, good, t, u, rec):
+        """The step redone for the trajectories whose guards crossed in it (``_events.step_with_events``), under
+        one batch-level cond: a step in which no guard fires costs two guard evaluations per trajectory."""
+        stopped = rec[7]
+        s_new = jax.tree_util.tree_map(lambda a, b: jnp.where(stopped, a, b), s, s_new)
+        g0 = jax.vmap(lambda x: _events.guards(events, x, t))(s)
+        g1 = jax.vmap(lambda x: _events.guards(events, x, t + dt))(s_new)
+        fire = jnp.any(jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1), axis=-1) & ~stopped
+
+        def handle():
+            def step_of(prob, x, t, h):
+                return integrator.step(prob, x, t, h)[0]
+
+            x_ev, rec_ev = _events.cut_at_events(
+                lambda ui: exact if ui is None else with_input(exact, ui),
+                events,
+                step_of,
+                s,
+                t,
+                dt,
+                u,
+                None if u is None or u.ndim == 1 else 0,
+                rec,
+                fire,
+            )
+
+            def pick(a, b):
+                return jnp.where(fire.reshape(fire.shape + (1,) * (a.ndim - 1)), a, b)
+
+            return jax.tree_util.tree_map(pick, x_ev, s_new), rec_ev
+
+        s_new, rec = jax.lax.cond(jnp.any(fire), handle, lambda: (s_new, rec))
+        q, v = sides(s_new)
+        return s_new, good & _all_finite(q) & _all_finite(v), rec
+
     def step(carry):
-        k, s, failed = carry
+        k, s, failed, rec = carry
         t = t0 + k * dt
         u = _knot(U, k, hold)
         s_new, good = advance(problem, s, t, u)
@@ -213,9 +264,11 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
             # batch-level cond, when an element that has not failed before came out non-finite
             redo = jnp.any(~good & (failed < 0))
             s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t, u), lambda: (s_new, good))
+        if events is not None:
+            s_new, good, rec = cut_at_events(s, s_new, good, t, u, rec)
         good = good & ~_ran_away(sides(s), sides(s_new), dt)
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
-        return k + 1, s_new, failed
+        return k + 1, s_new, failed, rec
 
     if plan.remat:
         # reverse mode then recomputes each step next to its transpose instead of storing the step's
@@ -223,20 +276,20 @@ def _run_local(data, state, failed, k0, t0, dt, U, *, static, integrator, steps,
         step = jax.checkpoint(step)
 
     def save(carry, _):
-        k, s, failed = _scan_steps(step, carry, save_every, chunk)
+        k, s, failed, rec = _scan_steps(step, carry, save_every, chunk)
         q, v = observe(s)
         if problem.constraints is not None:
             # the constraint drift is checked at every save (once per save, not per step: the drift of a
             # projecting integrator does not come and go between saves)
             held = jax.vmap(lambda x: on_surface(problem, x, t0 + k * dt))(q)
             failed = jnp.where((failed < 0) & ~held, k, failed)
-        return (k, s, failed), (q, v)
+        return (k, s, failed, rec), (q, v)
 
-    (k, state, failed), (qs, vs) = _scan_saves(save, (k0, state, failed), n_saves, block)
+    (k, state, failed, rec), (qs, vs) = _scan_saves(save, (k0, state, failed, rec), n_saves, block)
     if entrywise:
         state = _stack_state(state)
     # saves come out as (S, B, n): batch first, as Trajectory has it
-    return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1)
+    return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1), rec
 
 
 def _stack_state(state):
@@ -414,6 +467,8 @@ def simulate(
     fast_math: bool | None = None,
     controls=None,
     save_from=None,
+    events=None,
+    max_events: int = _events.MAX_EVENTS,
 ) -> Trajectory:
     """Integrate the Euler–Lagrange equations of ``L`` from ``(q0, q̇0)`` at ``t0`` for ``steps`` steps of ``dt``.
 
@@ -472,6 +527,14 @@ def simulate(
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
         (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
         times; ``failed_at`` is 0 for a failure in the transient.
+      events: a list of ``jl.Event`` (guards with a reset or a restitution; ``method="rk4"`` only, without
+        ``constraints``). A step in which a guard crosses zero in its direction is cut there: the event time is
+        the root of the guard along RK4's own step of length ``τ`` (Newton, with the exact implicit-function
+        derivative), the reset is applied and the rest of the step integrated, up to 8 events per step
+        (more is flagged as Zeno, ``events.zeno``). A terminal event stops the trajectory: the later
+        saves hold the post-reset state. See the concept page "Events and impacts".
+      max_events: the slots of ``Trajectory.events`` per trajectory (default 32); more events are counted and
+        flagged (``events.overflow``), not kept.
 
     Returns:
       ``Trajectory(t (S,), q (..., S, n), qdot (..., S, n), multipliers (..., S, m) or None, ok (...),
@@ -479,6 +542,8 @@ def simulate(
       in the dtype of ``q0``/``qdot0``. A trajectory whose
       state went non-finite, whose implicit step did not converge or whose constraints drifted off tolerance has
       ``ok = False``; ``jl.raise_if_failed(traj)`` turns that into an error.
+      With ``events``, ``traj.events`` is a ``jl.EventRecord`` (``t (..., K)``, ``q``, ``qdot``, ``qdot_before``
+      ``(..., K, n)``, ``which (..., K)``, ``count``, ``overflow``, ``zeno``, ``stopped`` ``(...)``), else ``None``.
     """
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
@@ -489,6 +554,9 @@ def simulate(
             f"velocity (nonholonomic) constraints need method='rk4': {type(integrator).__name__} handles holonomic "
             "constraints only"
         )
+    events = _events.as_events(events)
+    if events is not None:
+        _events.refuse_events(integrator, problem)
     steps = check_steps(steps)
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
@@ -519,6 +587,9 @@ def simulate(
     _check_forces_input(problem, qf[0], vf[0], t0, u_row)
     m = check_structure(problem if U is None else with_input(problem, u_row), qf[0], vf[0], t0)
     check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
+    if events is not None:
+        max_events = _events.check_max_events(max_events, B, n, dtype, max_output_bytes)
+        _events.check_events(events, qf[0], vf[0], t0)
     if check:
         check_state(problem, qf, vf, t0)  # the structure was checked just above
     traced = is_tracer(qf, vf, t0, dt, U)
@@ -572,6 +643,10 @@ def simulate(
             U = jax.device_put(U, split)
 
     data, static = partition(problem)
+    ev_data, ev_static = (None, None) if events is None else partition(events)
+    rec = None if events is None else _events.empty_record(B_run, max_events, n, dtype)
+    if mesh is not None and rec is not None:
+        rec = jax.device_put(rec, split)
     state = _init(data, qf, vf, t0, static=static, integrator=integrator)
     failed = jnp.full((B_run,), -1, jnp.int32)
     k = jnp.zeros((), jnp.int32)
@@ -580,7 +655,7 @@ def simulate(
     try:
         if first:
             # the transient: one save of its last state, the steps in between in a scan with no outputs
-            state, failed, q_c, v_c = _run(
+            state, failed, q_c, v_c, rec = _run(
                 data,
                 state,
                 failed,
@@ -588,6 +663,9 @@ def simulate(
                 t0,
                 dt,
                 U,
+                ev_data,
+                rec,
+                ev_static=ev_static,
                 static=static,
                 integrator=integrator,
                 steps=first,
@@ -601,7 +679,7 @@ def simulate(
             if handle is not None:
                 handle.update(int(k))
         for size in sizes:
-            state, failed, q_c, v_c = _run(
+            state, failed, q_c, v_c, rec = _run(
                 data,
                 state,
                 failed,
@@ -609,6 +687,9 @@ def simulate(
                 t0,
                 dt,
                 U,
+                ev_data,
+                rec,
+                ev_static=ev_static,
                 static=static,
                 integrator=integrator,
                 steps=size * save_every,
@@ -626,7 +707,7 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    return _finish(
+    traj = _finish(
         data,
         tuple(qs),
         tuple(vs),
@@ -640,3 +721,4 @@ def simulate(
         hold=hold,
         first=first,
     )
+    return traj if rec is None else traj._replace(events=_events.finish_record(rec, B, batch))

@@ -14,6 +14,7 @@ class Trajectory(NamedTuple):
     ok: bool ``(...)``, the batch shape: ``True`` where the whole run stayed valid (finite states, solvable mass
       matrix, converged implicit steps, constraints held). failed_at: int ``(...)``: the saved index of the first
       saved state at or after the first failed step, ``-1`` where ``ok``. Both ``None`` for measured data.
+    events: a ``jl.EventRecord`` of the run's events (``simulate(events=...)``), else ``None``.
     """
 
     t: Any
@@ -22,6 +23,7 @@ class Trajectory(NamedTuple):
     multipliers: Any = None
     ok: Any = None
     failed_at: Any = None
+    events: Any = None
 
 
 class SimulationError(ValueError):
