@@ -319,26 +319,50 @@ def fired(events, g0, g1):
     return jnp.stack([crossed(ev.direction, g0[i], g1[i]) for i, ev in enumerate(events)])
 
 
-def _next_event(problem, events, flow: Callable, x, tc, h, row):
+def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
     """One trajectory: from ``x`` at ``tc`` with ``h`` of the step left, the step to the first event in it (its
-    reset applied and recorded in ``row``), or the rest of the step when none. Returns ``(x, tc, h, done, row)``."""
+    reset applied and recorded in ``row``), or the rest of the step when none. ``last``: the event that put the
+    state where it is (``-1``: none). Returns ``(x, tc, h, done, last, row)``.
+
+    Right after an event ``j`` the state sits on its guard to rounding, ``G_j(0) ≈ 0`` of either sign, so the
+    sign test cannot see a short hop that comes back within the step (a bouncing ball near the end of its Zeno
+    sequence). For that guard the search is on the deflated ``H(θ) = (G(θ) − G(0))/θ`` (``H(0) = G'(0)``), which
+    has the return as its only root: it fires when ``H(0)`` leaves on the start side and ``H(1)`` is back across.
+    A return that does not fire so (a plastic impact, ``G'(0) = 0``, pushed back into the guard: sticking) is
+    flagged as Zeno."""
     terminal = jnp.asarray([ev.terminal for ev in events])
     T, Q, Vp, Vm, W, count, zeno, stopped = row
     K = T.shape[0]
     x1 = flow(x, tc, h)
     g0, g1 = guards(events, x, tc), guards(events, x1, tc + h)
-    fire = fired(events, g0, g1)
 
     def G(theta, args, j):
         x, tc, h = args
         return guards(events[j : j + 1], flow(x, tc, theta * h), tc + theta * h)[0]
 
-    thetas = jnp.stack(
-        [
-            jnp.where(fire[j], locate(functools.partial(G, j=j), (x, tc, h), g0[j], g1[j]), 2.0)
-            for j in range(len(events))
-        ]
-    )
+    def F(theta, args, j, after):
+        # after the guard's own event: H(θ) = (G(θ) − G(0))/θ, the root at θ = 0 removed (H(0) = G'(0));
+        # otherwise G itself
+        x, tc, h, G0, slope = args
+        value = G(theta, (x, tc, h), j)
+        safe = jnp.where(theta > 0, theta, 1.0)
+        return jnp.where(after, jnp.where(theta > 0, (value - G0) / safe, slope), value)
+
+    thetas, fires, leaks = [], [], []
+    for j, ev in enumerate(events):
+        after = last == j
+        slope = jax.jvp(lambda th, j=j: G(th, (x, tc, h), j), (jnp.zeros_like(h),), (jnp.ones_like(h),))[1]
+        back = g1[j] - g0[j]
+        fire = jnp.where(after, crossed(ev.direction, slope, back), crossed(ev.direction, g0[j], g1[j]))
+        lo, hi = jnp.where(after, slope, g0[j]), jnp.where(after, back, g1[j])
+        theta = locate(functools.partial(F, j=j, after=after), (x, tc, h, g0[j], slope), lo, hi)
+        thetas.append(jnp.where(fire, theta, 2.0))
+        fires.append(fire)
+        # back across the guard after its own event without firing (a plastic impact pushed back into its guard:
+        # sticking, which events cannot model)
+        across = (back < 0) if ev.direction == -1 else (back > 0) if ev.direction == 1 else jnp.zeros((), bool)
+        leaks.append(after & ~fire & across)
+    thetas, fire = jnp.stack(thetas), jnp.stack(fires)
     j = jnp.argmin(thetas)
     hit = jnp.any(fire)
     tau = jnp.where(hit, thetas[j] * h, h)
@@ -360,12 +384,13 @@ def _next_event(problem, events, flow: Callable, x, tc, h, row):
         put(Vm, ve),
         put(W, j.astype(W.dtype)),
         count + hit.astype(count.dtype),
-        zeno,
+        zeno | (~hit & jnp.any(jnp.stack(leaks))),
         stopped | (hit & terminal[j]),
     )
     x_next = jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), (_like(qp, xe[0]), _like(vp, xe[1])), x1)
     done = ~hit | terminal[j]
-    return x_next, jnp.where(hit, te, tc + h), jnp.where(hit, h - tau, jnp.zeros_like(h)), done, row
+    h_next = jnp.where(hit, h - tau, jnp.zeros_like(h))
+    return x_next, jnp.where(hit, te, tc + h), h_next, done, jnp.where(hit, j, last).astype(last.dtype), row
 
 
 def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_axis, rec, fire):
@@ -378,20 +403,20 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
     them is Zeno: flagged, its step finished without events. Returns the state at ``t + h`` (or at a terminal
     event) of the firing trajectories (the others: ``x``) and the record."""
     B = fire.shape[0]
-    carry = (x, jnp.full((B,), t), jnp.full((B,), h), ~fire, rec)
+    carry = (x, jnp.full((B,), t), jnp.full((B,), h), ~fire, jnp.full((B,), -1, jnp.int32), rec)
 
-    def one(x, tc, h, done, row, ui):
+    def one(x, tc, h, done, last, row, ui):
         prob = problem_of(ui)
-        new = _next_event(prob, events, functools.partial(step, prob), x, tc, h, row)
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), (x, tc, h, done, row), new)
+        new = _next_event(prob, events, functools.partial(step, prob), x, tc, h, last, row)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), (x, tc, h, done, last, row), new)
 
     def sweep(c):
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, u_axis))(*c, u)
+        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, u_axis))(*c, u)
 
     def body(c, _):
         return jax.lax.cond(jnp.any(~c[3]), sweep, lambda c: c, c), None
 
-    x, tc, h_left, done, rec = jax.lax.scan(body, carry, None, length=MAX_PER_STEP)[0]
+    x, tc, h_left, done, _, rec = jax.lax.scan(body, carry, None, length=MAX_PER_STEP)[0]
 
     def finish(x):
         def rest(x, tc, h, done, ui):

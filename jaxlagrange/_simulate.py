@@ -222,8 +222,11 @@ def _run_local(
     def cut_at_events(s, s_new, good, t, u, rec):
         """The step redone for the trajectories whose guards crossed in it (``_events.step_with_events``), under
         one batch-level cond: a step in which no guard fires costs two guard evaluations per trajectory."""
+        def where(mask, a, b):  # per trajectory, on (B, n) rows and (B,) columns alike
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), a, b)
+
         stopped = rec[7]
-        s_new = jax.tree_util.tree_map(lambda a, b: jnp.where(stopped, a, b), s, s_new)
+        s_new = where(stopped, s, s_new)
         g0 = jax.vmap(lambda x: _events.guards(events, x, t))(s)
         g1 = jax.vmap(lambda x: _events.guards(events, x, t + dt))(s_new)
         fire = jnp.any(jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1), axis=-1) & ~stopped
@@ -244,11 +247,7 @@ def _run_local(
                 rec,
                 fire,
             )
-
-            def pick(a, b):
-                return jnp.where(fire.reshape(fire.shape + (1,) * (a.ndim - 1)), a, b)
-
-            return jax.tree_util.tree_map(pick, x_ev, s_new), rec_ev
+            return where(fire, x_ev, s_new), rec_ev
 
         s_new, rec = jax.lax.cond(jnp.any(fire), handle, lambda: (s_new, rec))
         q, v = sides(s_new)
