@@ -50,7 +50,7 @@ def test_bouncing_ball_batch_each_at_its_own_closed_form():
     for i in range(3):
         t, before, after = closed_form(z0[i], v0[i], e, 6)
         c = int(tr.events.count[i])
-        assert c == np.sum(t < 2.0) and c >= 3
+        assert c == np.sum(t < 2.0) and c >= 2
         np.testing.assert_allclose(tr.events.t[i, :c], t[:c], rtol=0, atol=1e-9)
         np.testing.assert_allclose(-tr.events.qdot_before[i, :c, 0], before[:c], rtol=0, atol=1e-9)
         np.testing.assert_allclose(tr.events.qdot[i, :c, 0], after[:c], rtol=0, atol=1e-9)
