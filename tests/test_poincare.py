@@ -94,3 +94,49 @@ def test_overflow_directions_and_errors():
         jl.poincare_section(henon_heiles, Q0, V0, max_crossings=0, **kw)
     with pytest.raises(ValueError, match="scalar"):
         jl.poincare_section(henon_heiles, Q0, V0, max_crossings=3, dt=0.02, steps=10, section=lambda q, v, t: q)
+
+
+# The driven damped pendulum θ̈ = −ω₀² sin θ − γ θ̇ + A cos(ω t), drive period 2π/ω = 2 = 200 steps of 0.01
+OMEGA = np.pi
+
+
+def driven(q, v, t):
+    return 0.5 * v @ v + 1.5**2 * jnp.cos(q[0])
+
+
+DRIVEN = jl.System(driven, forces=lambda q, v, t: jnp.array([-0.2 * v[0] + 1.2 * jnp.cos(OMEGA * t)]))
+
+
+def strobe(q, v, t):
+    return jnp.sin(OMEGA * t / 2)
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_stroboscopic_section_in_t_equals_the_saved_states(batch):
+    # a section in t alone crosses at t = 2k (the drive's period) whatever the state: the crossings are the states
+    # that simulate saves at those grid times (the bug: a section using t crashed, the step's start time came
+    # out of the vmapped step with the batch axis)
+    q0 = jnp.broadcast_to(jnp.array([0.3]), (*batch, 1)) * (1 + jnp.arange(int(np.prod(batch))).reshape(*batch, 1))
+    v0 = jnp.zeros_like(q0)
+    ps = jl.poincare_section(DRIVEN, q0, v0, dt=0.01, steps=1000, section=strobe, direction=0, max_crossings=6)
+    tr = jl.simulate(DRIVEN, q0, v0, dt=0.01, steps=1000, save_from=2.0, save_every=200)
+    assert ps.ok.all() and np.all(np.asarray(ps.count) >= 4)
+    np.testing.assert_allclose(ps.t[..., :4], tr.t[:4] * np.ones((*batch, 1)), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(ps.q[..., :4, :], tr.q[..., :4, :], rtol=0, atol=1e-10)
+    np.testing.assert_allclose(ps.qdot[..., :4, :], tr.qdot[..., :4, :], rtol=0, atol=1e-10)
+
+
+def test_size_and_argument_refusals():
+    kw = dict(dt=0.02, steps=10, section=x_section)
+    # the result's size is refused up front, as simulate's (the bug: 3 × 8 GB were allocated and died)
+    with pytest.raises(ValueError, match="max_crossings"):
+        jl.poincare_section(henon_heiles, Q0, V0, max_crossings=10**9, **kw)
+    # a NumPy integer and a concrete array direction are accepted
+    a = jl.poincare_section(henon_heiles, Q0, V0, max_crossings=np.int64(2), direction=jnp.array(1), **kw)
+    assert a.t.shape == (4, 2)
+    for bad in (lambda q, v, t: q[0] > 0, lambda q, v, t: jnp.int32(1), lambda q, v, t: q[0] + 1j):
+        with pytest.raises(ValueError, match="real floating scalar"):
+            jl.poincare_section(henon_heiles, Q0, V0, max_crossings=2, dt=0.02, steps=10, section=bad)
+    # a singular mass matrix at the initial state is refused before the run
+    with pytest.raises(ValueError, match="mass matrix"):
+        jl.poincare_section(lambda q, v, t: 0.5 * v[0] ** 2, jnp.zeros(2), jnp.zeros(2), max_crossings=2, **kw)
