@@ -37,6 +37,7 @@ from ._motion import solve
 from ._problem import Problem, forces_take_input, make_problem, program_facts, with_input
 from ._progress import NoProgressMeter, as_progress_meter
 from ._pytree import combine, is_batched, is_reverse, is_tracer, partition
+from ._system import System
 from ._trajectory import Trajectory
 
 __all__ = ["simulate"]
@@ -526,7 +527,7 @@ def simulate(
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
         (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
         times; ``failed_at`` is 0 for a failure in the transient.
-      events: a list of ``jl.Event`` (guards with a reset or a restitution; ``method="rk4"`` only, without
+      events: a list of ``jl.Event`` (default: a System's own ``events``; guards with a reset or a restitution; ``method="rk4"`` only, without
         ``constraints``). A step in which a guard crosses zero in its direction is cut there: the event time is
         the root of the guard along RK4's own step of length ``τ`` (Newton, with the exact implicit-function
         derivative), the reset is applied and the rest of the step integrated, up to 8 events per step
@@ -553,6 +554,8 @@ def simulate(
             f"velocity (nonholonomic) constraints need method='rk4': {type(integrator).__name__} handles holonomic "
             "constraints only"
         )
+    if events is None and isinstance(L, System) and L.events:
+        events = L.events  # a System's own events, as its constraints and forces
     events = _events.as_events(events)
     if events is not None:
         _events.refuse_events(integrator, problem)

@@ -23,6 +23,8 @@ class System:
         motion held on ``D = 0`` (rolling without slipping); or ``None``.
       q0, qdot0: default initial state, ``(n,)``.
       positions: ``positions(q, t) -> (k, d)`` Cartesian points (``d`` = 2 or 3) for drawing; or ``None``.
+      events: a tuple of ``jl.Event`` (impacts, switches), used by ``simulate`` unless the caller passes others;
+        ``()`` for none.
       params: the physical parameters the system was built from (a dict of scalars), for display.
       links: pairs ``(i, j)`` of point indices drawn as rods; ``-1`` stands for the fixed origin.
       coords: names of the generalized coordinates.
@@ -40,6 +42,7 @@ class System:
     q0: Any = None
     qdot0: Any = None
     positions: Callable | None = None
+    events: tuple = ()
     params: dict = dataclasses.field(default_factory=dict)
     links: tuple = dataclasses.field(default=(), metadata={"static": True})
     coords: tuple = dataclasses.field(default=(), metadata={"static": True})

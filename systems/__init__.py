@@ -8,6 +8,8 @@
 - ``em``: a charged particle in an electromagnetic field, with gauge transformations;
 - ``nonholonomic``: velocity constraints (the knife edge on an incline, the rolling disk), beyond the seed;
 - ``control``: systems whose forces take an input ``u`` (the cart-pole), for ``controls=`` and ``jl.state_space``.
+- ``impacts``: systems with events (``jl.Event``): the bouncing ball, the double pendulum with a joint stop, the
+  rimless wheel and the compass-gait walker.
 - ``robots``: a 2R arm, a planar quadrotor and a cart-pole built from rigid bodies and joints (``jl.multibody``).
 
 ``catalog()`` maps each name to its factory; ``factory(**params)`` returns a ``jl.System`` with default initial
@@ -23,6 +25,7 @@ from . import central as central
 from . import control as control
 from . import em as em
 from . import free as free
+from . import impacts as impacts
 from . import nonholonomic as nonholonomic
 from . import pendulums as pendulums
 from . import robots as robots
@@ -39,6 +42,10 @@ from .em import gauge_transform as gauge_transform
 from .free import free_particle as free_particle
 from .free import free_particle_cylindrical as free_particle_cylindrical
 from .free import free_particle_spherical as free_particle_spherical
+from .impacts import bouncing_ball as bouncing_ball
+from .impacts import compass_gait as compass_gait
+from .impacts import double_pendulum_stop as double_pendulum_stop
+from .impacts import rimless_wheel as rimless_wheel
 from .nonholonomic import knife_edge as knife_edge
 from .nonholonomic import rolling_disk as rolling_disk
 from .pendulums import chain as chain
@@ -77,6 +84,10 @@ _CATALOG: dict[str, Callable] = {
     "planar_arm": planar_arm,
     "planar_quadrotor": planar_quadrotor,
     "cart_pole_multibody": cart_pole_multibody,
+    "bouncing_ball": bouncing_ball,
+    "double_pendulum_stop": double_pendulum_stop,
+    "rimless_wheel": rimless_wheel,
+    "compass_gait": compass_gait,
 }
 
 
