@@ -57,6 +57,8 @@ if TYPE_CHECKING:
     from ._plot import plot_trajectory as plot_trajectory
     from ._events import Event as Event
     from ._events import EventRecord as EventRecord
+    from ._periodic import PeriodicOrbit as PeriodicOrbit
+    from ._periodic import periodic_orbit as periodic_orbit
     from ._poincare import PoincareSection as PoincareSection
     from ._poincare import poincare_section as poincare_section
     from ._progress import AbstractProgressMeter as AbstractProgressMeter
@@ -113,6 +115,8 @@ _NAMES = {
     "multipliers": "._motion",
     "Event": "._events",
     "EventRecord": "._events",
+    "PeriodicOrbit": "._periodic",
+    "periodic_orbit": "._periodic",
     "PoincareSection": "._poincare",
     "poincare_section": "._poincare",
     "animate": "._plot",

@@ -319,6 +319,12 @@ def fired(events, g0, g1):
     return jnp.stack([crossed(ev.direction, g0[i], g1[i]) for i, ev in enumerate(events)])
 
 
+def on_guard(g0):
+    """Guards that a state sits on to rounding (``|g| ≤ 64 ε``): a run that starts there (a walker's stride, just
+    after an impact) leaves them in its first step without firing them."""
+    return jnp.abs(g0) <= 64 * jnp.finfo(g0.dtype).eps
+
+
 def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
     """One trajectory: from ``x`` at ``tc`` with ``h`` of the step left, the step to the first event in it (its
     reset applied and recorded in ``row``), or the rest of the step when none. ``last``: the event that put the
@@ -407,7 +413,10 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
 
     def one(x, tc, h, done, last, row, ui):
         prob = problem_of(ui)
-        new = _next_event(prob, events, functools.partial(step, prob), x, tc, h, last, row)
+        # on (n,) arrays whatever the carry's layout (one (B,) column per coordinate on the entry route)
+        xv = (_vec(x[0]), _vec(x[1]))
+        new = _next_event(prob, events, functools.partial(step, prob), xv, tc, h, last, row)
+        new = ((_like(new[0][0], x[0]), _like(new[0][1], x[1])), *new[1:])
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), (x, tc, h, done, last, row), new)
 
     def sweep(c):
@@ -420,7 +429,9 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
 
     def finish(x):
         def rest(x, tc, h, done, ui):
-            return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), x, step(problem_of(ui), x, tc, h))
+            xn = step(problem_of(ui), (_vec(x[0]), _vec(x[1])), tc, h)
+            xn = (_like(xn[0], x[0]), _like(xn[1], x[1]))
+            return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), x, xn)
 
         return jax.vmap(rest, in_axes=(0, 0, 0, 0, u_axis))(x, tc, h_left, done, u)
 

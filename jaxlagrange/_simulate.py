@@ -199,6 +199,7 @@ def _run_local(
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
     exact = problem.replace(fast_math=False, staged=False)
+    arrays = exact.replace(route="arrays")
 
     def observe(s):
         q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
@@ -220,6 +221,9 @@ def _run_local(
     def sides(s):  # (q, q̇) in the state's own layout: (B, n) arrays, or (B,) columns on the entry route
         return jax.vmap(lambda x: integrator.observe(problem, x))(s)
 
+    def k_global(t):
+        return jnp.round((t - t0) / dt)
+
     def cut_at_events(s, s_new, good, t, u, rec):
         """The step redone for the trajectories whose guards crossed in it (``_events.step_with_events``), under
         one batch-level cond: a step in which no guard fires costs two guard evaluations per trajectory."""
@@ -230,14 +234,19 @@ def _run_local(
         s_new = where(stopped, s, s_new)
         g0 = jax.vmap(lambda x: _events.guards(events, x, t))(s)
         g1 = jax.vmap(lambda x: _events.guards(events, x, t + dt))(s_new)
-        fire = jnp.any(jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1), axis=-1) & ~stopped
+        crossing = jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1)
+        # a run that starts on a guard (a stride map, just after an impact) leaves it without firing it
+        crossing = crossing & ~((k_global(t) == 0) & _events.on_guard(g0))
+        fire = jnp.any(crossing, axis=-1) & ~stopped
 
         def handle():
             def step_of(prob, x, t, h):
                 return integrator.step(prob, x, t, h)[0]
 
             x_ev, rec_ev = _events.cut_at_events(
-                lambda ui: exact if ui is None else with_input(exact, ui),
+                # the array route: the located steps are few, and the entry route's fused programs would
+                # multiply the compile time by the locator's many traced steps
+                lambda ui: arrays if ui is None else with_input(arrays, ui),
                 events,
                 step_of,
                 s,

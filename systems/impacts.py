@@ -199,18 +199,20 @@ def heel_strike(p, q, qdot, t):
     """The impact at heel strike, from angular-momentum conservation (Goswami, Thuilot & Espiau 1998): the legs
     swap (``q⁺ = (θ_ns, θ_s)``), the new stance foot ``C`` takes the only impulse, and the old stance foot lifts
     off without one. Kept: the whole walker's angular momentum about ``C``, and the old stance leg's (now the
-    swing leg) about the hip. Both are linear in ``q̇⁺``: ``A q̇⁺ = b``, a 2×2 system solved by Cramer's rule."""
+    swing leg) about the hip point. Both are linear in ``q̇⁺``: ``A q̇⁺ = b``, a 2×2 system solved by Cramer's rule."""
     m = _masses(p)
     r, v = jax.jvp(lambda q: gait_points(p, q), (q,), (qdot,))
     C = swing_foot(p, q)
     H_C = jnp.sum(m * _cross(r - C, v))
-    H_hip = m[0] * _cross(r[0] - r[1], v[0] - v[1])  # the old stance leg about the hip
+    # the old stance leg about the hip point: its only impulse acts there (absolute velocities: the point is the
+    # hip's place during the impulse, not a frame moving with it)
+    H_hip = m[0] * _cross(r[0] - r[1], v[0])
     qp = q[::-1]
 
     def after(w):
         # new stance foot at C: the new points are (new stance mass, hip, new swing mass = the old stance leg's)
         rp, vp = jax.jvp(lambda q: gait_points(p, q), (qp,), (w,))
-        return jnp.stack([jnp.sum(m * _cross(rp, vp)), m[2] * _cross(rp[2] - rp[1], vp[2] - vp[1])])
+        return jnp.stack([jnp.sum(m * _cross(rp, vp)), m[2] * _cross(rp[2] - rp[1], vp[2])])
 
     A = jax.jacfwd(after)(jnp.zeros_like(qdot))
     rhs = jnp.stack([H_C, H_hip])
@@ -248,8 +250,9 @@ def compass_gait(
         "g": param(name, "g", g, positive=True),
         "gamma": param(name, "gamma", gamma),
     }
-    th = (-0.2 + p["gamma"], 0.2 + p["gamma"]) if theta0 is None else theta0
-    w = (1.0, 0.4) if thetadot0 is None else thetadot0
+    # near Goswami et al.'s period-one gait at 3° (their Table 1): just after an impact, on the guard
+    th = (-0.2187, 0.2187 + 2 * p["gamma"]) if theta0 is None else theta0
+    w = (1.0925, 0.3770) if thetadot0 is None else thetadot0
     return jl.System(
         Partial(gait_lagrangian, p),
         q0=state(name, "theta0", th, 2),
