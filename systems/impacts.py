@@ -71,7 +71,7 @@ def _stop(sign, phi, q, qdot, t):
 
 
 def double_pendulum_stop(
-    *, m1=1.0, m2=1.0, l1=1.0, l2=1.0, g=9.81, phi=1.0, e=0.9, theta0=(0.6, -0.2), thetadot0=(0.0, 3.0)
+    *, m1=1.0, m2=1.0, l1=1.0, l2=1.0, g=9.81, phi=1.0, e=0.9, theta0=(0.6, -0.2), thetadot0=(0.0, 6.0)
 ) -> jl.System:
     """The double pendulum (``systems.double_pendulum``) with an elbow stop ``|θ₂ − θ₁| ≤ φ``: at the stop Newton's
     restitution ``e`` along ``n = ∂g/∂q = ∓(−1, 1)`` in the metric of M reverses the relative rate,
