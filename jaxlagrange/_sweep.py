@@ -14,6 +14,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from ._checks import check_dt, check_initial_state, check_save_every, check_states, check_steps, check_time
 from ._problem import make_problem, with_input
 from ._pytree import is_tracer
+from ._events import as_events
 from ._simulate import FromStep, _check_controls, _check_forces_input, save_grid, simulate
 from ._trajectory import Trajectory
 
@@ -57,7 +58,7 @@ def _sweep_run(leaves, q0, qdot0, t0, dt, U, *, model, mesh, steps, shared, opti
     def one(leaves, q, v, u):
         L = model(jax.tree_util.tree_unflatten(treedef, leaves))
         tr = simulate(L, q, v, dt=dt, steps=steps, t0=t0, check=False, controls=u, **opts)
-        return tr.q, tr.qdot, tr.multipliers, tr.ok, tr.failed_at
+        return tr.q, tr.qdot, tr.multipliers, tr.ok, tr.failed_at, tr.events
 
     # the controls are swept along their leading axis when they have one ((P, K, k)), else shared ((K, k))
     u_axis = 0 if U is not None and U.ndim == 3 else None
@@ -100,7 +101,7 @@ def sweep(
         be hashable (a function, not a fresh lambda per call, to reuse the compiled sweep).
       params: pytree of arrays with leading axis ``P``.
       q0, qdot0: ``(n,)`` shared by all values, or ``(P, n)`` one initial state per value.
-      dt, steps, t0: as in ``jl.simulate``. simulate_options: ``method``, ``constraints``, ``forces``,
+      dt, steps, t0: as in ``jl.simulate``. simulate_options: ``method``, ``constraints``, ``forces``, ``events``,
         ``save_every``, ``save_from``, ... passed on to ``jl.simulate`` (they must be hashable).
       devices: the devices to shard over; default ``jax.devices()``, i.e. every local device on one host.
         Each run uses XLA's own ``sin``/``cos`` unless ``fast_math=True`` is passed (see ``jl.simulate``).
@@ -122,6 +123,9 @@ def sweep(
     """
     steps = check_steps(steps)
     check = simulate_options.pop("check", True)
+    if simulate_options.get("events") is not None:
+        # hashable (the options key the compiled sweep): a tuple of jl.Event
+        simulate_options["events"] = as_events(simulate_options["events"])
     P = _leading(params)
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
@@ -170,7 +174,7 @@ def sweep(
             U = jax.device_put(U, split)
     options = tuple(sorted(simulate_options.items()))
     try:
-        qs, vs, lam, ok, failed_at = _sweep_run(
+        qs, vs, lam, ok, failed_at, events = _sweep_run(
             leaves,
             q0,
             qdot0,
@@ -192,7 +196,8 @@ def sweep(
     if P_pad != P:
         qs, vs, ok, failed_at = qs[:P], vs[:P], ok[:P], failed_at[:P]
         lam = None if lam is None else lam[:P]
-    return Trajectory(ts, qs, vs, lam, ok, failed_at)
+        events = None if events is None else jax.tree_util.tree_map(lambda x: x[:P], events)
+    return Trajectory(ts, qs, vs, lam, ok, failed_at, events)
 
 
 def _value(params, i: int):
@@ -237,5 +242,5 @@ def _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options, U) 
         )
         for i in range(P)
     ]
-    stack = lambda xs: None if xs[0] is None else jnp.stack(xs)  # noqa: E731
+    stack = lambda xs: None if xs[0] is None else jax.tree_util.tree_map(lambda *x: jnp.stack(x), *xs)  # noqa: E731
     return Trajectory(runs[0].t, *(stack([getattr(r, f) for r in runs]) for f in Trajectory._fields[1:]))

@@ -173,3 +173,14 @@ def test_bad_guards_resets_and_options_are_refused_before_the_run():
         jl.simulate(ball, q0, v0, events=[jl.Event(floor, restitution=1.0)], max_events=0, **kw)
     with pytest.raises(TypeError, match="events"):
         jl.simulate(ball, q0, v0, events=[floor], **kw)
+
+
+def test_sweep_with_events_each_value_at_its_own_closed_form():
+    # jl.sweep over gravity: the first impact at t₁ = √(2 z₀ / g) for each value
+    def model(g):
+        return lambda q, v, t: 0.5 * v @ v - g * q[0]
+
+    gs = jnp.array([9.81, 3.7, 1.6])
+    tr = jl.sweep(model, gs, jnp.array([1.0]), jnp.array([0.0]), dt=0.01, steps=150,
+                  events=[jl.Event(floor, restitution=0.8)], max_events=2)
+    np.testing.assert_allclose(tr.events.t[:, 0], np.sqrt(2 / np.asarray(gs)), atol=1e-10)
