@@ -78,6 +78,7 @@ nav:
       - Constraints and multipliers: concepts/constraints.md
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
+      - Events and impacts: concepts/events.md
       - Devices: concepts/devices.md
   - API reference:
       - Dynamics: api/dynamics.md

@@ -184,3 +184,18 @@ def test_sweep_with_events_each_value_at_its_own_closed_form():
     tr = jl.sweep(model, gs, jnp.array([1.0]), jnp.array([0.0]), dt=0.01, steps=150,
                   events=[jl.Event(floor, restitution=0.8)], max_events=2)
     np.testing.assert_allclose(tr.events.t[:, 0], np.sqrt(2 / np.asarray(gs)), atol=1e-10)
+
+
+def test_cli_summary_line_of_events():
+    # `jaxlagrange run` prints the events: their number, first and last times, and the flags raised
+    from jaxlagrange.cli.run import _events
+
+    nan = np.nan
+    rec = jl.EventRecord(
+        t=np.array([[0.5, 1.2, nan], [0.7, nan, nan]]), q=None, qdot=None, qdot_before=None, which=None,
+        count=np.array([2, 1]), overflow=np.array([False, False]), zeno=np.array([False, True]),
+        stopped=np.array([True, False]),
+    )
+    (line,) = _events(rec, 2)
+    assert line == "events: 3 (1–2 per trajectory), first at t = 0.5, last kept at t = 1.2; stopped (terminal) in 1, Zeno in 1"
+    assert _events(None, 1) == []

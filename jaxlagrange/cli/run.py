@@ -153,6 +153,25 @@ def _failures(traj, batch: int) -> tuple[np.ndarray, list[str]]:
     ]
 
 
+def _events(ev, batch: int) -> list[str]:
+    """The summary lines about the run's events (``Trajectory.events``): how many, when, and the flags."""
+    if ev is None:
+        return []
+    count = np.asarray(ev.count).reshape(-1)
+    t = np.asarray(ev.t).reshape(count.size, -1)
+    seen = t[np.isfinite(t)]
+    per = f" ({count.min()}–{count.max()} per trajectory)" if batch > 1 else ""
+    line = f"events: {int(count.sum())}{per}"
+    if seen.size:
+        line += f", first at t = {seen.min():g}, last kept at t = {seen.max():g}"
+    flags = [
+        f"{name} in {int(np.sum(np.asarray(flag)))}"
+        for name, flag in (("stopped (terminal)", ev.stopped), ("overflow", ev.overflow), ("Zeno", ev.zeno))
+        if np.any(np.asarray(flag))
+    ]
+    return [line + (f"; {', '.join(flags)}" if flags else "")]
+
+
 def summary(system, traj, args, batch: int, total: float, marks) -> list[str]:
     """The lines printed after a run: steps and time, failures, energy drift, constraint residual, conserved
     momenta and the final state, over the batch elements that stayed valid."""
@@ -173,6 +192,7 @@ def summary(system, traj, args, batch: int, total: float, marks) -> list[str]:
         lines.append(f"time: {total:.2f} s, compilation included (too short a run to measure a speed)")
     ok, failed = _failures(traj, batch)
     lines += failed
+    lines += _events(traj.events, batch)
     if not ok.any():
         return lines
     S, n = np.shape(traj.q)[-2:]
