@@ -71,7 +71,8 @@ def main():
     for name, events in (("no events", None), ("never-firing guard", never)):
         f = jax.jit(loss(events))
         g = jax.jit(jax.grad(loss(events)))
-        tf, tg = median_time(lambda: f(v0), reps), median_time(lambda: g(v0), reps)
+        tf = median_time(lambda f=f: f(v0), reps)
+        tg = median_time(lambda g=g: g(v0), reps)
         print(f"gradient/forward, {name:18s} {tg / tf:6.2f}  (forward {tf:.3f} s, gradient {tg:.3f} s)")
 
 

@@ -100,7 +100,9 @@ class Event:
 
     def __post_init__(self):
         if not callable(self.guard):
-            raise TypeError(f"Event: guard must be callable as guard(q, qdot, t) -> (), got {type(self.guard).__name__}")
+            raise TypeError(
+                f"Event: guard must be callable as guard(q, qdot, t) -> (), got {type(self.guard).__name__}"
+            )
         if (self.reset is None) == (self.restitution is None):
             raise ValueError(
                 "Event: give exactly one of reset=(q, qdot, t) -> (q_plus, qdot_plus) and restitution=e "

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from . import _events, _route
 from ._checks import (
     check_dt,
     check_output_size,
@@ -30,7 +31,6 @@ from ._checks import (
     check_time_grid,
 )
 from ._constraints import on_surface
-from . import _events, _route
 from ._fastmath import has_fast_path
 from ._integrators import get_integrator
 from ._motion import solve
@@ -228,7 +228,10 @@ def _run_local(
         """The step redone for the trajectories whose guards crossed in it (``_events.step_with_events``), under
         one batch-level cond: a step in which no guard fires costs two guard evaluations per trajectory."""
         def where(mask, a, b):  # per trajectory, on (B, n) rows and (B,) columns alike
-            return jax.tree_util.tree_map(lambda a, b: jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b), a, b)
+            def pick(a, b):
+                return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+            return jax.tree_util.tree_map(pick, a, b)
 
         stopped = rec[7]
         s_new = where(stopped, s, s_new)
@@ -536,9 +539,9 @@ def simulate(
         beyond its checkpoints), the first save is that state and the next ones follow every ``save_every`` steps
         (which then need not divide ``steps``: the run ends at the last save). ``Trajectory.t`` gives the saved
         times; ``failed_at`` is 0 for a failure in the transient.
-      events: a list of ``jl.Event`` (default: a System's own ``events``; guards with a reset or a restitution; ``method="rk4"`` only, without
-        ``constraints``). A step in which a guard crosses zero in its direction is cut there: the event time is
-        the root of the guard along RK4's own step of length ``τ`` (Newton, with the exact implicit-function
+      events: a list of ``jl.Event``, guards with a reset or a restitution (default: a System's own ``events``);
+        ``method="rk4"`` only, without ``constraints``. A step in which a guard crosses zero in its direction is
+        cut there: the event time is the root of the guard along RK4's own step of length ``τ`` (Newton, with the exact implicit-function
         derivative), the reset is applied and the rest of the step integrated, up to 8 events per step
         (more is flagged as Zeno, ``events.zeno``). A terminal event stops the trajectory: the later
         saves hold the post-reset state. See the concept page "Events and impacts".

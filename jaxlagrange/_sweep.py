@@ -12,9 +12,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._checks import check_dt, check_initial_state, check_save_every, check_states, check_steps, check_time
+from ._events import as_events
 from ._problem import make_problem, with_input
 from ._pytree import is_tracer
-from ._events import as_events
 from ._simulate import FromStep, _check_controls, _check_forces_input, save_grid, simulate
 from ._trajectory import Trajectory
 

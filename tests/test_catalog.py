@@ -285,7 +285,9 @@ CASES = {
 # Velocity-constrained (nonholonomic) systems have their own SymPy and closed-form checks in test_nonholonomic.py,
 # and systems with events (impacts) theirs in test_impacts.py.
 NAMES = sorted(
-    name for name, factory in systems.catalog().items() if factory().velocity_constraints is None and not factory().events
+    name
+    for name, factory in systems.catalog().items()
+    if factory().velocity_constraints is None and not factory().events
 )
 REQUIRED = {
     "free_particle", "free_particle_cylindrical", "free_particle_spherical", "planets", "helium", "plane_pendulum",

@@ -197,5 +197,7 @@ def test_cli_summary_line_of_events():
         stopped=np.array([True, False]),
     )
     (line,) = _events(rec, 2)
-    assert line == "events: 3 (1–2 per trajectory), first at t = 0.5, last kept at t = 1.2; stopped (terminal) in 1, Zeno in 1"
+    assert line == (
+        "events: 3 (1–2 per trajectory), first at t = 0.5, last kept at t = 1.2; stopped (terminal) in 1, Zeno in 1"
+    )
     assert _events(None, 1) == []

@@ -14,10 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxlagrange.systems import impacts
 
 import jaxlagrange as jl
 from jaxlagrange import systems
-from jaxlagrange.systems import impacts
 
 
 @pytest.mark.slow
