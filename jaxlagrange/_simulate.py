@@ -541,10 +541,10 @@ def simulate(
         times; ``failed_at`` is 0 for a failure in the transient.
       events: a list of ``jl.Event``, guards with a reset or a restitution (default: a System's own ``events``);
         ``method="rk4"`` only, without ``constraints``. A step in which a guard crosses zero in its direction is
-        cut there: the event time is the root of the guard along RK4's own step of length ``τ`` (Newton, with the exact implicit-function
-        derivative), the reset is applied and the rest of the step integrated, up to 8 events per step
-        (more is flagged as Zeno, ``events.zeno``). A terminal event stops the trajectory: the later
-        saves hold the post-reset state. See the concept page "Events and impacts".
+        cut there: the event time is the root of the guard along RK4's own step of length ``τ`` (Newton, with
+        the exact implicit-function derivative), the reset is applied and the rest of the step integrated, up to
+        8 events per step (more is flagged as Zeno, ``events.zeno``). A terminal event stops the trajectory: the
+        later saves hold the post-reset state. See the concept page "Events and impacts".
       max_events: the slots of ``Trajectory.events`` per trajectory (default 32); more events are counted and
         flagged (``events.overflow``), not kept.
 

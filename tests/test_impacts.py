@@ -34,12 +34,13 @@ def test_elbow_stop_keeps_the_angular_momentum_and_reverses_the_relative_rate():
         np.testing.assert_allclose(jnp.sum(p(q, vp, 0.0)), jnp.sum(p(q, vm, 0.0)), rtol=1e-12)
         np.testing.assert_allclose(vp[1] - vp[0], -0.7 * (vm[1] - vm[0]), rtol=1e-12)
     assert np.all(np.abs(np.asarray(tr.q[..., 1] - tr.q[..., 0])) <= 1.0 + 1e-12)
-    # e = 1: the energy is kept across the impacts, to RK4's accuracy
+    # e = 1: the energy is kept across the impacts, to RK4's accuracy (about 2e-7 at this step and these rates,
+    # with or without impacts)
     el = systems.double_pendulum_stop(e=1.0)
     tr = jl.simulate(el, el.q0, el.qdot0, dt=0.005, steps=400, save_every=20)
     E = jax.vmap(jl.energy(el), in_axes=(0, 0, None))(tr.q, tr.qdot, 0.0)
     assert int(tr.events.count) >= 1
-    np.testing.assert_allclose(E, E[0], rtol=1e-8)
+    np.testing.assert_allclose(E, E[0], rtol=1e-6)
 
 
 @pytest.mark.slow
@@ -111,6 +112,7 @@ def _scipy_gait(gamma, m=5.0, mH=10.0, a=0.5, b=0.5, g=9.81):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # jacfwd through a stride compiles for minutes on a loaded 2-core machine
 def test_compass_gait_period_one_gait_and_multipliers_against_scipy():
     cg = systems.compass_gait()
     gamma = float(cg.params["gamma"])
