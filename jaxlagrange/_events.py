@@ -474,3 +474,39 @@ def check_max_events(max_events, B: int, n: int, dtype, limit) -> int:
         )
     return K
 
+
+
+def _capacity(B: int) -> int:
+    # the trajectories handled per pass: a step where a few of a large batch fire pays for C of them, not B
+    return min(B, max(8, B // 128))
+
+
+def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_axis, rec, fire):
+    """``cut_at_events`` on the firing trajectories only: gathered ``C`` at a time (``jnp.nonzero`` with a fixed
+    size), cut, and scattered back, in at most ``⌈B / C⌉`` passes, each under a batch-level ``cond`` on any being
+    left. Measured on the double pendulum with an elbow stop (``benchmarks/bench_events.py``): without it every
+    step in which one trajectory of the batch fires costs the whole batch the search."""
+    B = fire.shape[0]
+    C = _capacity(B)
+    if C == B:
+        return cut_at_events(problem_of, events, step, x, t, h, u, u_axis, rec, fire)
+
+    def take(tree, idx):
+        return jax.tree_util.tree_map(lambda a: a[jnp.minimum(idx, B - 1)], tree)
+
+    def put(tree, idx, values):
+        return jax.tree_util.tree_map(lambda a, v: a.at[idx].set(v, mode="drop"), tree, values)
+
+    def one_pass(c):
+        x, rec, todo = c
+        idx = jnp.nonzero(todo, size=C, fill_value=B)[0]  # B: an empty slot, dropped by the scatter
+        valid = idx < B
+        ui = u if u_axis is None else take(u, idx)
+        xs, rs = cut_at_events(problem_of, events, step, take(x, idx), t, h, ui, u_axis, take(rec, idx), valid)
+        return put(x, idx, xs), put(rec, idx, rs), todo.at[idx].set(False, mode="drop")
+
+    def body(c, _):
+        return jax.lax.cond(jnp.any(c[2]), one_pass, lambda c: c, c), None
+
+    x, rec, _ = jax.lax.scan(body, (x, rec, fire), None, length=-(-B // C))[0]
+    return x, rec

@@ -246,7 +246,7 @@ def _run_local(
             def step_of(prob, x, t, h):
                 return integrator.step(prob, x, t, h)[0]
 
-            x_ev, rec_ev = _events.cut_at_events(
+            x_ev, rec_ev = _events.cut_compacted(
                 # the array route: the located steps are few, and the entry route's fused programs would
                 # multiply the compile time by the locator's many traced steps
                 lambda ui: arrays if ui is None else with_input(arrays, ui),
