@@ -103,4 +103,5 @@ nav:
       - Robots, a UR5 from its URDF: notebooks/08_robots.ipynb
       - Controls, swing-up and LQR: notebooks/09_controls.ipynb
       - Poincaré sections and bifurcations: notebooks/10_poincare_bifurcation.ipynb
+      - Impacts, restitution and walking: notebooks/11_impacts.ipynb
   - Performance: performance.md
