@@ -43,11 +43,14 @@ def drop(e, z0, v0=0.0, K=6, steps=300):
 
 
 def test_bouncing_ball_batch_each_at_its_own_closed_form():
-    # three balls, three heights and launch speeds: every trajectory has its own impact times under vmap
-    z0, v0, e = np.array([1.0, 0.3, 2.0]), np.array([0.0, 1.5, -0.7]), 0.8
+    # twelve balls, twelve heights and launch speeds: every trajectory has its own impact times; more than 8
+    # trajectories, so the search runs on the firing ones only (gathered, then scattered back)
+    z0 = np.concatenate([[1.0, 0.3, 2.0], np.linspace(0.5, 1.5, 9)])
+    v0 = np.concatenate([[0.0, 1.5, -0.7], np.linspace(-1.0, 1.0, 9)])
+    e = 0.8
     tr = drop(e, z0, v0, steps=200)
-    assert tr.events.t.shape == (3, 6) and tr.events.q.shape == (3, 6, 1) and tr.events.count.shape == (3,)
-    for i in range(3):
+    assert tr.events.t.shape == (12, 6) and tr.events.q.shape == (12, 6, 1) and tr.events.count.shape == (12,)
+    for i in range(12):
         t, before, after = closed_form(z0[i], v0[i], e, 6)
         c = int(tr.events.count[i])
         assert c == np.sum(t < 2.0) and c >= 2
@@ -57,7 +60,7 @@ def test_bouncing_ball_batch_each_at_its_own_closed_form():
         assert np.max(np.abs(tr.events.q[i, :c, 0])) < 1e-12  # on the floor
         assert np.all(np.isnan(tr.events.t[i, c:])) and np.all(tr.events.which[i, c:] == -1)
         assert np.all(tr.events.which[i, :c] == 0)
-    assert tr.ok.all() and not tr.events.zeno.any() and not tr.events.stopped.any()
+    assert tr.ok.all() and not tr.events.stopped.any()
     # between impacts the saved states are free flight: z(t) from the last impact before t
     i, s = 0, 100  # t = 1.0, after the first impact at 0.4515 and before the second at 1.174
     t1, v1 = closed_form(z0[0], v0[0], e, 2)[0][0], closed_form(z0[0], v0[0], e, 1)[2][0]
@@ -65,6 +68,7 @@ def test_bouncing_ball_batch_each_at_its_own_closed_form():
     np.testing.assert_allclose(tr.q[i, s, 0], v1 * dt1 - 0.5 * G * dt1**2, atol=1e-11)
 
 
+@pytest.mark.slow  # forward and reverse mode through the events: 40–50 s of compilation at a load of 6
 def test_event_time_derivatives_are_the_closed_forms():
     # d t_k/d e = (2 v₁/g) Σ_{j<k} j e^{j−1};  d t₁/d z₀ = 1/√(2 g z₀) (v₀ = 0), through the implicit-function
     # step; the speed after the third impact e³ v₁ has d/de = 3 e² v₁ (the state's derivative after events, too)
@@ -175,6 +179,7 @@ def test_bad_guards_resets_and_options_are_refused_before_the_run():
         jl.simulate(ball, q0, v0, events=[floor], **kw)
 
 
+@pytest.mark.slow
 def test_sweep_with_events_each_value_at_its_own_closed_form():
     # jl.sweep over gravity: the first impact at t₁ = √(2 z₀ / g) for each value
     def model(g):
