@@ -112,21 +112,49 @@ def _scipy_gait(gamma, m=5.0, mH=10.0, a=0.5, b=0.5, g=9.81):
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(900)  # jacfwd through a stride compiles for minutes on a loaded 2-core machine
+def test_periodic_orbit_finds_the_rimless_wheels_closed_form_gait():
+    # Newton with jacfwd on the stride map, from a guess 20% off: the fixed point ω* and the multipliers, 0 for θ
+    # (every stride ends at θ = −α) and cos²(2α) for ω
+    w = systems.rimless_wheel()
+    alpha, omega = float(w.params["alpha"]), float(w.qdot0[0])
+    orbit = jl.periodic_orbit(lambda x: impacts.stride(w, x, dt=2e-3, steps=800), jnp.array([-alpha, 0.8 * omega]))
+    assert orbit.converged and orbit.iterations <= 6
+    np.testing.assert_allclose(orbit.x, [-alpha, omega], rtol=1e-7)
+    np.testing.assert_allclose(np.sort(np.abs(orbit.multipliers)), [0.0, np.cos(2 * alpha) ** 2], atol=1e-7)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)  # a batch of strides compiles for minutes on a loaded 2-core machine
 def test_compass_gait_period_one_gait_and_multipliers_against_scipy():
+    # the same Newton with central differences on both sides: JAX's strides (one batch of 9: the state and its
+    # ±h perturbations) and SciPy's (DOP853 with event location at rtol 1e-12)
     cg = systems.compass_gait()
     gamma = float(cg.params["gamma"])
-    orbit = jl.periodic_orbit(lambda x: impacts.stride(cg, x), jnp.concatenate([cg.q0, cg.qdot0]))
-    assert orbit.converged
+    h = 1e-6
+
+    @jax.jit
+    def batch(X):
+        tr = jl.simulate(cg, X[:, :2], X[:, 2:], dt=1e-3, steps=1500, save_every=1500, max_events=1)
+        return jnp.concatenate([tr.q[:, -1], tr.qdot[:, -1]], -1)
+
+    def P_jax(x):
+        Y = np.asarray(batch(jnp.asarray(np.concatenate([x[None], x + h * np.eye(4), x - h * np.eye(4)]))))
+        return Y[0], ((Y[1:5] - Y[5:]) / (2 * h)).T
+
     P = _scipy_gait(gamma)
-    x = np.asarray(jnp.concatenate([cg.q0, cg.qdot0]))
-    for _ in range(8):  # Newton with central finite differences
-        h = 1e-6
-        J = np.stack([(P(x + h * e) - P(x - h * e)) / (2 * h) for e in np.eye(4)], axis=1)
-        x = x - np.linalg.solve(J - np.eye(4), P(x) - x)
-    np.testing.assert_allclose(orbit.x, x, rtol=0, atol=1e-8)
-    # the multipliers: two zero (the post-impact states lie on the guard; a shift along the flow changes nothing)
-    mult = np.linalg.eigvals(J)
-    mult = mult[np.argsort(-np.abs(mult))]
-    np.testing.assert_allclose(orbit.multipliers, mult, atol=1e-6)
-    assert np.all(np.abs(orbit.multipliers) < 1)  # the gait at 3° is stable
+
+    def P_scipy(x):
+        return P(x), np.stack([(P(x + h * e) - P(x - h * e)) / (2 * h) for e in np.eye(4)], axis=1)
+
+    fixed = []
+    for stride_map in (P_jax, P_scipy):
+        x = np.asarray(jnp.concatenate([cg.q0, cg.qdot0]))
+        for _ in range(6):
+            Px, J = stride_map(x)
+            x = x - np.linalg.solve(J - np.eye(4), Px - x)
+        mult = np.linalg.eigvals(stride_map(x)[1])
+        fixed.append((x, mult[np.argsort(-np.abs(mult))]))
+    (x_jax, m_jax), (x_ref, m_ref) = fixed
+    np.testing.assert_allclose(x_jax, x_ref, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(m_jax, m_ref, atol=1e-6)
+    assert np.all(np.abs(m_jax) < 1)  # the gait at 3° is stable
