@@ -476,6 +476,10 @@ def check_max_events(max_events, B: int, n: int, dtype, limit) -> int:
 
 
 
+# compacted passes per step before the dense fallback
+_PASSES = 2
+
+
 def _capacity(B: int) -> int:
     # the trajectories handled per pass: a step where a few of a large batch fire pays for C of them, not B
     return min(B, max(8, B // 128))
@@ -483,8 +487,8 @@ def _capacity(B: int) -> int:
 
 def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_axis, rec, fire):
     """``cut_at_events`` on the firing trajectories only: gathered ``C`` at a time (``jnp.nonzero`` with a fixed
-    size), cut, and scattered back, in at most ``⌈B / C⌉`` passes, each under a batch-level ``cond`` on any being
-    left. Measured on the double pendulum with an elbow stop (``benchmarks/bench_events.py``): without it every
+    size), cut, and scattered back, in at most ``_PASSES`` passes, each under a batch-level ``cond`` on any being
+    left; a step in which more fire runs the dense ``cut_at_events`` on the whole batch instead. Measured on the double pendulum with an elbow stop (``benchmarks/bench_events.py``): without it every
     step in which one trajectory of the batch fires costs the whole batch the search."""
     B = fire.shape[0]
     C = _capacity(B)
@@ -508,5 +512,11 @@ def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
     def body(c, _):
         return jax.lax.cond(jnp.any(c[2]), one_pass, lambda c: c, c), None
 
-    x, rec, _ = jax.lax.scan(body, (x, rec, fire), None, length=-(-B // C))[0]
-    return x, rec
+    def compacted():
+        return jax.lax.scan(body, (x, rec, fire), None, length=_PASSES)[0][:2]
+
+    def dense():
+        return cut_at_events(problem_of, events, step, x, t, h, u, u_axis, rec, fire)
+
+    # a few passes of C (most steps: one); when more fire at once, the whole batch in one dense pass
+    return jax.lax.cond(jnp.sum(fire) <= _PASSES * C, compacted, dense)
