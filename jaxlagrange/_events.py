@@ -53,9 +53,10 @@ __all__ = ["Event", "EventRecord", "MAX_EVENTS", "MAX_PER_STEP", "locate"]
 MAX_EVENTS = 32
 #: events handled within one step; a step that needs more is flagged as Zeno (``EventRecord.zeno``)
 MAX_PER_STEP = 8
-# Safeguarded Newton iterations: quadratic convergence from the secant guess reaches rounding in 3–5 on a smooth
-# guard; the rest leave room for bisection steps (each halves the bracket) on a guard that Newton overshoots.
-_NEWTON_ITERS = 8
+# Safeguarded Newton iterations (then the implicit-function step, a sixth): from the secant guess a smooth guard
+# reaches rounding in 3–4; a step that leaves the bracket bisects instead. 5 rather than 8: the elbow stop's run
+# went from 4.2× to 3.3× the run without events (bench_events.py --quick, at loads 7 and 4), every test unchanged.
+_NEWTON_ITERS = 5
 
 
 def _as_direction(direction, name: str = "direction") -> int:
