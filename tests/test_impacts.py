@@ -100,7 +100,10 @@ def _scipy_gait(gamma, m=5.0, mH=10.0, a=0.5, b=0.5, g=9.81):
     strike.terminal, strike.direction = True, 1
 
     def P(x):
-        sol = solve_ivp(rhs, (0, 3), x, method="DOP853", rtol=1e-12, atol=1e-12, events=strike)
+        # the stride starts on the guard and rises off it: the first 0.05 s without events (no heel strike there)
+        tol = dict(method="DOP853", rtol=1e-12, atol=1e-12)
+        start = solve_ivp(rhs, (0, 0.05), x, **tol).y[:, -1]
+        sol = solve_ivp(rhs, (0.05, 3), start, events=strike, **tol)
         y = sol.y_events[0][0]
         c = np.cos(y[1] - y[0])
         Qm = np.array([[-m * a * b, -m * a * b + (mH * l**2 + 2 * m * a * l) * c], [0, -m * a * b]])
