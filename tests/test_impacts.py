@@ -140,22 +140,28 @@ def test_compass_gait_period_one_gait_and_multipliers_against_scipy():
         tr = jl.simulate(cg, X[:, :2], X[:, 2:], dt=1e-3, steps=1500, save_every=1500, max_events=1)
         return jnp.concatenate([tr.q[:, -1], tr.qdot[:, -1]], -1)
 
+    # the post-impact states lie on the guard θ_s + θ_ns = 2γ, and so do their images: the map is taken on the
+    # guard's tangent space, basis T (4, 3); its multipliers are those of DP restricted there, and 0 (off the guard)
+    T = np.array([[1, -1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]], float).T
+    T[:, 0] /= np.sqrt(2)
+
     def P_jax(x):
-        Y = np.asarray(batch(jnp.asarray(np.concatenate([x[None], x + h * np.eye(4), x - h * np.eye(4)]))))
-        return Y[0], ((Y[1:5] - Y[5:]) / (2 * h)).T
+        X = np.concatenate([x[None], x + h * T.T, x - h * T.T, x[None], x[None]])  # a batch of 9
+        Y = np.asarray(batch(jnp.asarray(X)))
+        return Y[0], T.T @ ((Y[1:4] - Y[4:7]) / (2 * h)).T
 
     P = _scipy_gait(gamma)
 
     def P_scipy(x):
-        return P(x), np.stack([(P(x + h * e) - P(x - h * e)) / (2 * h) for e in np.eye(4)], axis=1)
+        return P(x), T.T @ np.stack([(P(x + h * e) - P(x - h * e)) / (2 * h) for e in T.T], axis=1)
 
     fixed = []
     for stride_map in (P_jax, P_scipy):
         x = np.asarray(jnp.concatenate([cg.q0, cg.qdot0]))
-        for _ in range(6):
-            Px, J = stride_map(x)
-            x = x - np.linalg.solve(J - np.eye(4), Px - x)
-        mult = np.linalg.eigvals(stride_map(x)[1])
+        for _ in range(6):  # Newton on the guard
+            Px, A = stride_map(x)
+            x = x - T @ np.linalg.solve(A - np.eye(3), T.T @ (Px - x))
+        mult = np.append(np.linalg.eigvals(stride_map(x)[1]), 0.0)
         fixed.append((x, mult[np.argsort(-np.abs(mult))]))
     (x_jax, m_jax), (x_ref, m_ref) = fixed
     np.testing.assert_allclose(x_jax, x_ref, rtol=0, atol=1e-8)
