@@ -80,6 +80,7 @@ nav:
       - Integrators: concepts/integrators.md
       - Failure status: concepts/failures.md
       - Fitting: concepts/fitting.md
+      - Events and impacts: concepts/events.md
       - Devices: concepts/devices.md
       - Inputs, outputs and models: concepts/inputs-outputs.md
   - API reference:
@@ -105,4 +106,5 @@ nav:
       - Robots, a UR5 from its URDF: notebooks/08_robots.ipynb
       - Controls, swing-up and LQR: notebooks/09_controls.ipynb
       - Poincaré sections and bifurcations: notebooks/10_poincare_bifurcation.ipynb
+      - Impacts, restitution and walking: notebooks/11_impacts.ipynb
   - Performance: performance.md
