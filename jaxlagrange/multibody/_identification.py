@@ -55,11 +55,11 @@ def identify_from_torques(
       rcond: relative singular-value threshold of an undetermined direction, as in ``jl.fit`` (default ``√ε``).
 
     Returns:
-      a ``FitResult``: ``params`` like ``robot.inertials`` (a dict of ``(10,)`` per moving link), or
-      ``{"inertials": ..., "damping": (n,)}`` with ``damping=True``; covariance, standard errors and
-      identifiability at the solution; ``loss`` the weighted mean squared torque residual. ``robot.with_inertials``
-      takes ``params`` (or ``params["inertials"]``). ``len(null_space.T)`` undetermined directions leave
-      ``k − that`` base parameters.
+      FitResult: ``params`` like ``robot.inertials`` (a dict of ``(10,)`` per moving link), or
+        ``{"inertials": ..., "damping": (n,)}`` with ``damping=True``; covariance, standard errors and
+        identifiability at the solution; ``loss`` the weighted mean squared torque residual.
+        ``robot.with_inertials`` takes ``params`` (or ``params["inertials"]``). ``len(null_space.T)``
+        undetermined directions leave ``k − that`` base parameters.
     """
     start = time.perf_counter()
     if not isinstance(robot, Robot):
