@@ -16,8 +16,8 @@ Per robot (example-robot-data's URDFs; a serial chain of 64 revolute joints writ
 The robot's evaluation (``_route.tree_backend``: ``unrolled`` scalar Newton–Euler for small trees, ``loops`` over
 the links beyond) is printed beside it. The machine's load (``os.getloadavg``) is printed with the figures.
 
-Run: ``python benchmarks/bench_multibody.py [--unrolled-budget=K] [robot ...]`` (pin and example-robot-data installed); robots: ur5,
-panda, solo12, talos, chain64 (default: all), or ``chainN`` for any N.
+Run: ``python benchmarks/bench_multibody.py [--unrolled-budget=K] [robot ...]`` (pin and example-robot-data
+installed); robots: ur5, panda, solo12, talos, chain64 (default: all), or ``chainN`` for any N.
 """
 
 import os
@@ -154,8 +154,8 @@ def bench(name, rng):
     for B in (1, 64, 4096):
         qp, vp, q, qd = states(model, B, floating, rng)
         f = accelerations(robot, sharded=B >= 64)
-        row[f"compile{B}"] = timed_first(lambda: f(q, qd))
-        row[f"run{B}"] = best(lambda: f(q, qd)) / B * 1e6
+        row[f"compile{B}"] = timed_first(lambda f=f, q=q, qd=qd: f(q, qd))
+        row[f"run{B}"] = best(lambda f=f, q=q, qd=qd: f(q, qd)) / B * 1e6
     a = np.asarray(f(q, qd))
     pool = pin.ModelPool(model, THREADS)
     tau = -(d * qd)

@@ -37,9 +37,9 @@ def test_ur5_torque_identification_matches_least_squares_on_pinocchios_regressor
     k = 10 * len(ur5.tree.bodies)  # 8 bodies: Pinocchio merges the links on fixed joints (60 columns)
     assert k - res.null_space.shape[1] == int(REF["rank"]) == 36
     assert np.isclose(res.residual_variance, float(REF["sigma2"]), rtol=1e-8)
-    Y = cached(jax.vmap(mb.regressor(ur5)))
+    Y = cached(jax.vmap(mb.regressor(ur5, merge=False)))  # one block per link, as res.params
     fitted = ur5.with_inertials(res.params)
-    theta = mb.inertial_vector(fitted)
+    theta = mb.inertial_vector(fitted, merge=False)
     tau_hat = np.einsum("snk,k->sn", np.asarray(Y(REF["q"], REF["v"], REF["a"])), np.asarray(theta))
     scale = np.abs(REF["tau_hat"]).max()
     np.testing.assert_allclose(tau_hat, REF["tau_hat"], rtol=0, atol=1e-9 * scale)

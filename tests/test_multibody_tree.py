@@ -1,6 +1,7 @@
 """The loops over the links (multibody/_tree) against autodiff of the tree's Lagrangian, Pinocchio's answers at
 scale (reference_scale.npz, made by tests/data/multibody/make_reference_scale.py) and conservation laws."""
 
+import functools
 from importlib import metadata
 from pathlib import Path
 
@@ -54,13 +55,13 @@ def test_loops_give_the_euler_lagrange_terms_of_the_lagrangian(trees):
     for name, robot in trees.items():
         tree, model, theta = robot.tree, robot.model, _theta(robot)
 
-        def autodiff(q, v):
+        def autodiff(q, v, tree=tree, theta=theta, model=model):
             L = lambda q_, v_: tree.lagrangian(theta, model.gravity, q_, v_)  # noqa: E731
             p = jax.jacfwd(L, 1)
             return jax.jacfwd(p, 1)(q, v), jax.jacfwd(L, 0)(q, v) - jax.jacfwd(p, 0)(q, v) @ v
 
-        loops = jax.jit(lambda q, v: _tree.euler_lagrange_terms(tree, theta, model.gravity, q, v))
-        inverse = jax.jit(lambda q, v, a: _tree.inverse_dynamics(tree, theta, model.gravity, q, v, a))
+        loops = jax.jit(functools.partial(_tree.euler_lagrange_terms, tree, theta, model.gravity))
+        inverse = jax.jit(functools.partial(_tree.inverse_dynamics, tree, theta, model.gravity))
         for _ in range(2):
             q, v, a = (jnp.asarray(rng.normal(size=robot.n)) for _ in range(3))
             M1, f1 = loops(q, v)
@@ -89,9 +90,10 @@ def test_the_compiled_program_does_not_grow_with_the_number_of_links():
         robot = mb.from_urdf(chain_urdf(N))
         theta = _theta(robot)
         q = jnp.zeros(robot.n)
-        jaxpr = jax.make_jaxpr(lambda q, v: _tree.euler_lagrange_terms(robot.tree, theta, robot.model.gravity, q, v))
-        aba = jax.make_jaxpr(lambda q, v: _tree.forward_dynamics(robot.tree, theta, robot.model.gravity, q, v, v))
-        sizes.append((len(jaxpr(q, q).jaxpr.eqns), len(aba(q, q).jaxpr.eqns)))
+        args = (robot.tree, theta, robot.model.gravity)
+        terms = jax.make_jaxpr(functools.partial(_tree.euler_lagrange_terms, *args))(q, q)
+        aba = jax.make_jaxpr(functools.partial(_tree.forward_dynamics, *args))(q, q, q)
+        sizes.append((len(terms.jaxpr.eqns), len(aba.jaxpr.eqns)))
     assert sizes[0] == sizes[1], sizes
 
 

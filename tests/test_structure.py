@@ -27,7 +27,13 @@ def _imports(name: str, path: Path, mods: dict) -> set[str]:
     """Every module of the package that ``name`` imports, at any depth of its code."""
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    tree = ast.parse(path.read_text())
+    # an ``if TYPE_CHECKING:`` block never runs (it names the lazily imported subpackages for static tools), so its
+    # imports cannot form a cycle; every other import counts, at any depth
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            node.body = []
+    for node in ast.walk(tree):
         targets = []
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]

@@ -15,18 +15,11 @@ import re
 
 import numpy as np
 
+from ._output import CLIError, warn  # noqa: F401 (CLIError is imported from here by the commands)
+
 DEFAULT_DT = 1e-3
 DEFAULT_STEPS = 10_000
 MAX_SAVED = 1000  # default save_every keeps at most this many states (plus the initial one)
-
-
-class CLIError(Exception):
-    """An error the user can fix: printed as one line, exit status ``status`` (2: bad input; 1: an output that
-    could not be written)."""
-
-    def __init__(self, message: str, status: int = 2):
-        super().__init__(message)
-        self.status = status
 
 
 class Parser(argparse.ArgumentParser):
@@ -237,7 +230,6 @@ def save_every(args) -> int:
     times as many is taken instead (a prime 10007 keeps all its states), and where there is none either a warning
     says what to pass."""
     from .._checks import MAX_STEPS
-    from ._output import warn
 
     steps = args.steps
     if steps > MAX_STEPS:

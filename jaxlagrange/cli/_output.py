@@ -72,6 +72,15 @@ def say(*lines: str) -> None:
         print(line, file=STDOUT)
 
 
+class CLIError(Exception):
+    """An error the user can fix: printed as one line, exit status ``status`` (2: bad input; 1: an output that
+    could not be written)."""
+
+    def __init__(self, message: str, status: int = 2):
+        super().__init__(message)
+        self.status = status
+
+
 def warn(message: str) -> None:
     print(f"jaxlagrange: warning: {message}", file=STDERR)
 
@@ -127,8 +136,6 @@ def metadata(source, system, args, save_every: int, **extra) -> dict:
 def write(path: str, save) -> None:
     """Call ``save()``, which writes ``path`` and may return a note, and say so; an ``OSError`` (disk full, ...) is
     one line and exit status 1."""
-    from ._options import CLIError
-
     try:
         note = save()
     except OSError as e:

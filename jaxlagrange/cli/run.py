@@ -15,8 +15,17 @@ from .._diagnostics import conservation, constraint_values, energies, momenta_al
 from .._plot import _coord_names
 from .._progress import AbstractProgressMeter, NoProgressMeter, TqdmProgressMeter
 from ._load import build, parse_params, resolve_system
-from ._options import CLIError, nonneg_float, nonneg_int, output, positive_int, progress_options, save_every
-from ._options import distinct_files, size_message
+from ._options import (
+    CLIError,
+    distinct_files,
+    nonneg_float,
+    nonneg_int,
+    output,
+    positive_int,
+    progress_options,
+    save_every,
+    size_message,
+)
 from ._options import initial_state as initial_state_of
 from ._output import STDERR, indices, metadata, say, shown, vector, warn, write
 

@@ -72,7 +72,8 @@ def identify_from_torques(
     if not (np.all(np.isfinite(w)) and np.all(w > 0)):
         raise ValueError(f"identify_from_torques: weights must be positive and finite, a scalar or ({n},)")
     dtype = jnp.asarray(inertial_vector(robot)).dtype
-    Y = np.asarray(cached(jax.vmap(regressor(robot)))(q, qdot, qddot), np.float64)  # (N, n, 10·links)
+    # one block per moving link (not merged): the blocks follow the links of robot.inertials
+    Y = np.asarray(cached(jax.vmap(regressor(robot, merge=False)))(q, qdot, qddot), np.float64)  # (N, n, 10·links)
     links = [robot.tree.links[i] for i in robot.tree.bodies]  # the regressor's column order
     blocks = {name: Y[..., 10 * i : 10 * (i + 1)] for i, name in enumerate(links)}
     inertials = {name: jnp.zeros(10, dtype) for name in links}

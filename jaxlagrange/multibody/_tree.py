@@ -141,7 +141,8 @@ def layout(tree) -> Layout:
         slides=np.asarray(slides), coord=np.asarray(coord, dtype=np.int32), link_of=link_of, one_dof=one_dof,
         prismatic=prismatic, ancestry=anc_links[:, link_of].astype(float),
         related=anc_links[link_of][:, link_of].T.astype(float), link_of_body=link_of_body,
-        Rb=np.stack([place_R[b] for b in bodies]).reshape(-1, 3, 3), pb=np.stack([place_p[b] for b in bodies]).reshape(-1, 3),
+        Rb=np.stack([place_R[b] for b in bodies]).reshape(-1, 3, 3),
+        pb=np.stack([place_p[b] for b in bodies]).reshape(-1, 3),
         free_link=free_link, free_start=free_start, n=n,
     )  # fmt: skip
 
