@@ -29,7 +29,9 @@ def test_notebooks_exist():
     assert len(NOTEBOOKS) >= 5, [p.name for p in NOTEBOOKS]
 
 
-@pytest.mark.timeout(300)
+# the robots and impacts notebooks compile many programs (233 s and 103 s beside another worker, load 3): room for a
+# slower CI machine, while a hang still fails
+@pytest.mark.timeout(600)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
 @pytest.mark.slow
 def test_notebook_executes(path, tmp_path):
@@ -40,7 +42,7 @@ def test_notebook_executes(path, tmp_path):
     client = NotebookClient(
         nb,
         km=_kernel_manager(),
-        timeout=120,
+        timeout=300,
         allow_errors=False,
         resources={"metadata": {"path": str(tmp_path)}},
     )
