@@ -180,17 +180,22 @@ def as_events(events) -> tuple[Event, ...] | None:
     return events or None
 
 
+def _trial(name: str, fn, q, qdot, t):
+    """``jax.eval_shape(fn, q, qdot, t)``, a failure turned into a one-line ``ValueError`` naming ``name``."""
+    try:
+        return jax.eval_shape(fn, q, qdot, t)
+    except (TypeError, IndexError, ValueError, AttributeError) as e:
+        raise ValueError(
+            f"{name}(q, qdot, t) failed on a state of shape ({q.shape[-1]},): {type(e).__name__}: {e}"
+        ) from None
+
+
 def check_events(events: tuple[Event, ...], q, qdot, t) -> None:
     """Trace every guard and reset once on one state (``jax.eval_shape``, nothing runs) and refuse wrong shapes or
     signatures, naming the event."""
     n = q.shape[-1]
     for i, ev in enumerate(events):
-        try:
-            g = jax.eval_shape(ev.guard, q, qdot, t)
-        except (TypeError, IndexError, ValueError, AttributeError) as e:
-            raise ValueError(
-                f"events[{i}].guard(q, qdot, t) failed on a state of shape ({n},): {type(e).__name__}: {e}"
-            ) from None
+        g = _trial(f"events[{i}].guard", ev.guard, q, qdot, t)
         if not isinstance(g, jax.ShapeDtypeStruct) or g.shape != () or not jnp.issubdtype(g.dtype, jnp.floating):
             raise ValueError(
                 f"events[{i}].guard(q, qdot, t) must return a real (floating) scalar, got "
@@ -198,12 +203,7 @@ def check_events(events: tuple[Event, ...], q, qdot, t) -> None:
             )
         if ev.reset is None:
             continue
-        try:
-            out = jax.eval_shape(ev.reset, q, qdot, t)
-        except (TypeError, IndexError, ValueError, AttributeError) as e:
-            raise ValueError(
-                f"events[{i}].reset(q, qdot, t) failed on a state of shape ({n},): {type(e).__name__}: {e}"
-            ) from None
+        out = _trial(f"events[{i}].reset", ev.reset, q, qdot, t)
         ok = (
             isinstance(out, (tuple, list))
             and len(out) == 2

@@ -224,9 +224,8 @@ def _kinematics(lay: Layout, q):
 
     def step(C, x):
         i, parent, own = x
-        par = _row(C, parent)
-        Rp, pp = tuple(tuple(par[3 * r + c] for c in range(3)) for r in range(3)), tuple(par[9 + c] for c in range(3))
-        Rl, pl = tuple(tuple(own[3 * r + c] for c in range(3)) for r in range(3)), tuple(own[9 + c] for c in range(3))
+        Rp, pp = _frame(_row(C, parent))
+        Rl, pl = _frame(own)
         R = _mmul(Rp, Rl)
         p = vadd(pp, matvec(Rp, pl))
         return _set_row(C, i, jnp.stack([*(x for row in R for x in row), *p])), None
@@ -237,12 +236,19 @@ def _kinematics(lay: Layout, q):
     return tuple(tuple(C[:, 3 * r + c] for c in range(3)) for r in range(3)), tuple(C[:, 9 + c] for c in range(3))
 
 
+# The kinematics scan takes this many links per trip: the loop's per-trip cost is paid once per group, and the
+# program stays bounded (it does not grow past this many copies of the body).
+_UNROLL = 8
+
+
+def _frame(row) -> tuple:
+    """A frame ``(R, p)`` as rows of entries and entries, from its 12 stacked entries (``R`` row by row, then ``p``)."""
+    return tuple(tuple(row[3 * r + c] for c in range(3)) for r in range(3)), tuple(row[9 + c] for c in range(3))
+
+
 # Rows of a scan's carry are read and written by ``dynamic_slice`` and ``dynamic_update_slice`` on the leading (link)
 # axis: ``x[i]`` and ``x.at[i].set`` with a traced ``i`` become a gather and a scatter, which XLA:CPU runs as a
 # serial loop (the UR5's kinematics took 5× the whole unrolled evaluation that way).
-# Scans over the links take this many links per trip: the loop's per-trip cost is paid once per group, and the
-# program stays bounded (it does not grow past this many copies of the body).
-_UNROLL = 8
 
 
 def _row(C, i):
