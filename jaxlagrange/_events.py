@@ -494,7 +494,9 @@ def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
     batch cost 74× the run without events, ⌈B/C⌉ compacted passes 7.9×, two passes and the dense fallback 4.2×."""
     B = fire.shape[0]
     C = _capacity(B)
-    if C == B:
+    if _PASSES * C >= B:
+        # the passes would cover the whole batch: the dense search alone does the same work, and compiling both
+        # paths doubled the program (the compass gait's stride map, batch 9: 41 300 against 21 900 StableHLO lines)
         return cut_at_events(problem_of, events, step, x, t, h, u, u_axis, rec, fire)
 
     def take(tree, idx):

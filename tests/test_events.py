@@ -43,14 +43,14 @@ def drop(e, z0, v0=0.0, K=6, steps=300):
 
 
 def test_bouncing_ball_batch_each_at_its_own_closed_form():
-    # twelve balls, twelve heights and launch speeds: every trajectory has its own impact times; more than 8
-    # trajectories, so the search runs on the firing ones only (gathered, then scattered back)
-    z0 = np.concatenate([[1.0, 0.3, 2.0], np.linspace(0.5, 1.5, 9)])
-    v0 = np.concatenate([[0.0, 1.5, -0.7], np.linspace(-1.0, 1.0, 9)])
+    # twenty balls, twenty heights and launch speeds: every trajectory has its own impact times; more than the
+    # two passes of 8 cover, so the search runs on the firing ones only (gathered, then scattered back)
+    z0 = np.concatenate([[1.0, 0.3, 2.0], np.linspace(0.5, 1.5, 17)])
+    v0 = np.concatenate([[0.0, 1.5, -0.7], np.linspace(-1.0, 1.0, 17)])
     e = 0.8
     tr = drop(e, z0, v0, steps=200)
-    assert tr.events.t.shape == (12, 6) and tr.events.q.shape == (12, 6, 1) and tr.events.count.shape == (12,)
-    for i in range(12):
+    assert tr.events.t.shape == (20, 6) and tr.events.q.shape == (20, 6, 1) and tr.events.count.shape == (20,)
+    for i in range(20):
         t, before, after = closed_form(z0[i], v0[i], e, 6)
         c = int(tr.events.count[i])
         assert c == np.sum(t < 2.0) and c >= 2
