@@ -45,6 +45,7 @@ import numpy as np
 
 from ._dynamics import mass
 from ._linalg import solve as linear_solve
+from ._motion import solve as accelerations
 from ._pytree import is_tracer
 
 __all__ = ["Event", "EventRecord", "MAX_EVENTS", "MAX_PER_STEP", "locate"]
@@ -357,10 +358,15 @@ def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
         safe = jnp.where(theta > 0, theta, 1.0)
         return jnp.where(after, jnp.where(theta > 0, (value - G0) / safe, slope), value)
 
+    # G_j'(0) = h (∇g_j · ẋ + ∂g_j/∂t), ẋ = (q̇, q̈): an RK4 step of length τ has the vector field as its rate at
+    # τ = 0, so one evaluation of q̈ stands in for a jvp through a whole step (a fifth of the search's program)
+    qddot = accelerations(problem, x[0], x[1], tc)[0]  # the integrator's own q̈
+    rate = (x[1], qddot, jnp.ones_like(tc))
+    slopes = h * jax.jvp(lambda q, v, t: guards(events, (q, v), t), (x[0], x[1], tc), rate)[1]
     thetas, fires, leaks = [], [], []
     for j, ev in enumerate(events):
         after = last == j
-        slope = jax.jvp(lambda th, j=j: G(th, (x, tc, h), j), (jnp.zeros_like(h),), (jnp.ones_like(h),))[1]
+        slope = slopes[j]
         back = g1[j] - g0[j]
         fire = jnp.where(after, crossed(ev.direction, slope, back), crossed(ev.direction, g0[j], g1[j]))
         lo, hi = jnp.where(after, slope, g0[j]), jnp.where(after, back, g1[j])
@@ -474,7 +480,6 @@ def check_max_events(max_events, B: int, n: int, dtype, limit) -> int:
             f"{'y' if B == 1 else 'ies'}, more than the limit of {limit / 2**30:.3g} GiB: pass a smaller max_events"
         )
     return K
-
 
 
 # compacted passes per step before the dense fallback
