@@ -38,7 +38,11 @@ markdown_extensions:
   - pymdownx.details
   - pymdownx.highlight
   - pymdownx.inlinehilite
-  - pymdownx.superfences
+  - pymdownx.superfences:
+      custom_fences:
+        - name: mermaid
+          class: mermaid
+          format: !!python/name:pymdownx.superfences.fence_code_format
 
 plugins:
   - search
@@ -83,6 +87,7 @@ nav:
       - Events and impacts: concepts/events.md
       - Devices: concepts/devices.md
       - Inputs, outputs and models: concepts/inputs-outputs.md
+      - Architecture: concepts/architecture.md
   - API reference:
       - Dynamics: api/dynamics.md
       - Constraints: api/constraints.md

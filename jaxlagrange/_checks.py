@@ -20,9 +20,11 @@ import jax.extend.core
 import jax.numpy as jnp
 import numpy as np
 
+from ._calls import call_forces
 from ._constraints import constraint_terms, constraint_tolerance, stacked_terms
 from ._dynamics import mass
-from ._problem import Problem, call_forces, remembered, structure_key
+from ._facts import remembered, structure_key
+from ._problem import Problem
 from ._pytree import combine, is_tracer, partition
 
 

@@ -7,8 +7,9 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
+from ._calls import as_time
 from ._dynamics import momenta
-from ._problem import as_time, make_problem
+from ._problem import make_problem
 
 
 def noether_charge(L: Callable, generator: Callable) -> Callable:

@@ -6,18 +6,22 @@ Sign as in the seed: ``L̃ = L + λ^α C_α``, so ``∂L/∂q − d/dt ∂L/∂q
 system ``(J M⁻¹ Jᵀ) λ = −(J M⁻¹ f + b)``. Velocity constraints ``D = A(q, t) q̇ + a(q, t)`` add rows ``A = ∂D/∂q̇``
 below ``J`` with bias ``b = (∂D/∂q) q̇ + ∂D/∂t``.
 
-This module uses ``_dynamics`` (the unconstrained terms), never the reverse.
+The constraint terms here (``constraint_terms``, ``velocity_constraint_terms``, ``stacked_terms``) sit below the
+backends (``_backends``), which solve with them; ``constrained_accelerations`` and ``project_state`` hand the
+problem to its backend, chosen by ``_route``.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
-from ._dynamics import el_terms, mass
-from ._entries import constraint_entries, dot, el_entries, shaped_like
-from ._linalg import solve, solve_entries
-from ._problem import Problem, as_time
+from ._calls import as_time
+
+if TYPE_CHECKING:
+    from ._problem import Problem
 
 
 def constraint_terms(C, q, qdot, t):
@@ -66,31 +70,13 @@ def stacked_terms(problem: Problem, q, qdot, t, *, holonomic_only: bool = False)
 
 def constrained_accelerations(problem: Problem, q, qdot, t):
     """``(q̈, λ)`` solving ``M q̈ = f + Aᵀλ``, ``A q̈ + b = 0``, with ``A = J`` (and the velocity-constraint rows
-    ``∂D/∂q̇`` below it).
-
-    With ``a₀ = M⁻¹ f`` and ``Y = M⁻¹ Aᵀ``: ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``. On the entry route
-    every quantity stays a scalar entry, so that XLA fuses the whole computation into one loop over the batch.
-    The Schur complement ``A Y`` is solved like ``M`` (``problem.solver``).
+    ``∂D/∂q̇`` below it): by the problem's backend (``_backends``: with ``a₀ = M⁻¹ f`` and ``Y = M⁻¹ Aᵀ``,
+    ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``; on scalar entries or dense arrays). The Schur complement
+    ``A Y`` is solved like ``M`` (``problem.solver``).
     """
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    if problem.route == "entries":
-        M, f = el_entries(problem, q, qdot, t)
-        _, A, _, b = constraint_entries(problem, q, qdot, t)
-        n, m = len(M), len(A)
-        a0, *Y = solve_entries(M, [f] + A, problem.solver)
-        S = [[dot(A[a], Y[c]) for c in range(m)] for a in range(m)]
-        r = [-(dot(A[a], a0) + b[a]) for a in range(m)]
-        (lam,) = solve_entries(S, [r], problem.solver)
-        qdd = [a0[i] + dot([Y[a][i] for a in range(m)], lam) for i in range(n)]
-        return shaped_like(q, qdd), jnp.stack(lam)
-    M, f = el_terms(problem, q, qdot, t)
-    A, _, b = stacked_terms(problem, q, qdot, t)
-    a0 = solve(M, f, problem.solver)
-    Y = solve(M, A.T, problem.solver)  # (n, m)
-    S = A @ Y
-    lam = solve(0.5 * (S + S.T), -(A @ a0 + b), problem.solver)
-    return a0 + Y @ lam, lam
+    return problem.backend.constrained_accelerations(problem, q, qdot, t)
 
 
 def project_state(problem: Problem, q, qdot, t, iters: int):
@@ -99,39 +85,11 @@ def project_state(problem: Problem, q, qdot, t, iters: int):
     Positions: ``iters`` Newton steps ``q ← q − M⁻¹Jᵀ (J M⁻¹ Jᵀ)⁻¹ C(q)``, the smallest correction in the kinetic
     metric ``M = ∂²L/∂q̇²``. Velocities: the exact linear projection ``q̇ ← q̇ − M⁻¹Aᵀ (A M⁻¹ Aᵀ)⁻¹ r`` with ``A``
     and ``r`` the stacked velocity-level constraints and their residuals. ``M`` is taken once at the incoming
-    state: it only weights the correction, the fixed point is the same.
+    state: it only weights the correction, the fixed point is the same. By the problem's backend (``_backends``).
     """
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    if problem.route == "entries":
-        M = el_entries(problem, q, qdot, t, mass_only=True)[0]
-        n = len(M)
-
-        def correct(x, A, r):
-            Y = solve_entries(M, A, problem.solver)
-            S = [[dot(A[a], Y[c]) for c in range(len(A))] for a in range(len(A))]
-            (mu,) = solve_entries(S, [r], problem.solver)
-            return shaped_like(x, [x[i] - dot([Y[a][i] for a in range(len(A))], mu) for i in range(n)])
-
-        if problem.constraints is not None:
-            for _ in range(iters):
-                c, A, _, _ = constraint_entries(problem, q, qdot, t, holonomic_only=True)
-                q = correct(q, A, c)
-        _, A, d, _ = constraint_entries(problem, q, qdot, t)
-        return q, correct(qdot, A, d)
-    M = mass(problem, q, qdot, t)
-
-    def correct(x, A, r):
-        Y = solve(M, A.T, problem.solver)
-        S = A @ Y
-        return x - Y @ solve(0.5 * (S + S.T), r, problem.solver)
-
-    if problem.constraints is not None:
-        for _ in range(iters):
-            c, J, _, _ = constraint_terms(problem.constraints, q, qdot, t)
-            q = correct(q, J, c)
-    A, d, _ = stacked_terms(problem, q, qdot, t)
-    return q, correct(qdot, A, d)
+    return problem.backend.project_state(problem, q, qdot, t, iters)
 
 
 def constraint_tolerance(dtype) -> float:

@@ -23,8 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._calls import call_forces
 from ._dynamics import energy, momenta
-from ._problem import call_forces, make_problem
+from ._problem import make_problem
 
 _PROBES = 5
 _RTOL = 1e-9

@@ -1,11 +1,12 @@
-"""Unconstrained Lagrangian dynamics by autodiff.
+"""Unconstrained Lagrangian dynamics: the Euler–Lagrange terms of a problem, and the derived quantities by autodiff.
 
 Notation as in the seed: ``L(q, q̇, t)``, momenta ``p = ∂L/∂q̇``, mass matrix ``M = ∂²L/∂q̇∂q̇``, generalized
 forces ``Q`` entering ``d/dt ∂L/∂q̇ − ∂L/∂q = Q``. The Euler–Lagrange equations are ``M q̈ = f`` with
 ``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ − ∂²L/∂q̇∂t + Q``.
 
-The internal functions take ``(problem, q, qdot, t)`` and follow the problem's route (``_problem``): scalar entries
-(``_entries``) or arrays (here). The public functions build the problem at the boundary.
+The internal functions take ``(problem, q, qdot, t)``, decide the problem's route once (``Problem.routed``) and hand
+it to the backend the route names (``_backends``: scalar entries, arrays, a tree's own terms). The public functions
+build the problem at the boundary.
 """
 
 from __future__ import annotations
@@ -15,9 +16,8 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
-from ._entries import el_entries, shaped_like
-from ._linalg import solve, solve_entries
-from ._problem import Problem, as_time, call_forces, make_problem, structured_dynamics, structured_terms
+from ._calls import as_time, force
+from ._problem import Problem, make_problem
 
 
 def state_pair(name: str, q, qdot):
@@ -31,68 +31,27 @@ def state_pair(name: str, q, qdot):
     return q, qdot
 
 
-def _stack(M: list) -> jax.Array:
-    return jnp.stack([jnp.stack(row) for row in M])
-
-
-def force(problem: Problem, q, qdot, t):
-    """``Q(q, q̇, t)`` in ``q``'s dtype, zeros without forces."""
-    Q = problem.forces
-    return jnp.zeros_like(q) if Q is None else jnp.asarray(call_forces(Q, q, qdot, t), dtype=q.dtype)
-
-
 def mass(problem: Problem, q, qdot, t) -> jax.Array:
-    """``M = ∂²L/∂q̇∂q̇``, ``(n, n)``: forward-over-reverse on arrays, or entry by entry."""
+    """``M = ∂²L/∂q̇∂q̇``, ``(n, n)``, by the problem's backend."""
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    if problem.route == "entries":
-        return _stack(el_entries(problem, q, qdot, t, mass_only=True)[0])
-    own = structured_terms(problem.lagrangian)
-    if own is not None:
-        return own(q, qdot, t)[0]
-    grad_v = jax.grad(problem.lagrangian, argnums=1)
-    return jax.jacfwd(grad_v, argnums=1)(q, qdot, t)
+    return problem.backend.mass(problem, q, qdot, t)
 
 
 def el_terms(problem: Problem, q, qdot, t):
-    """``(M, f)`` with ``M q̈ = f`` the Euler–Lagrange equations, as arrays.
-
-    On arrays: ``M`` is ``jacfwd`` of ``∂L/∂q̇`` in ``q̇`` alone, and the Coriolis and explicit-time term one ``jvp``
-    of ``∂L/∂q̇`` along ``(q̇, 1)`` in ``(q, t)``. (Pushing all ``n + 1`` tangents through one ``linearize`` in
-    ``(q, q̇, t)`` costs more: ``n`` of them carry zero ``q``-tangents through the whole linear map.) A Lagrangian
-    that carries its own terms (``_problem.structured_terms``: a kinematic tree's Newton–Euler pass) gives them.
-    """
+    """``(M, f)`` with ``M q̈ = f`` the Euler–Lagrange equations, as arrays, by the problem's backend: autodiff on
+    arrays, scalar entries, or the terms a Lagrangian carries itself (a kinematic tree's Newton–Euler pass)."""
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    if problem.route == "entries":
-        M, f = el_entries(problem, q, qdot, t)
-        return _stack(M), jnp.stack(f)
-    own = structured_terms(problem.lagrangian)
-    if own is not None:
-        M, f = own(q, qdot, t)
-        return M, f + force(problem, q, qdot, t)
-    L = problem.lagrangian
-    grad_v = jax.grad(L, argnums=1)
-    M = jax.jacfwd(grad_v, argnums=1)(q, qdot, t)
-    M = 0.5 * (M + M.T)
-    dp = jax.jvp(lambda q_, t_: grad_v(q_, qdot, t_), (q, t), (qdot, jnp.ones_like(t)))[1]
-    f = jax.grad(L, argnums=0)(q, qdot, t) - dp + force(problem, q, qdot, t)
-    return M, f
+    return problem.backend.el_terms(problem, q, qdot, t)
 
 
 def el_accelerations(problem: Problem, q, qdot, t):
-    """``q̈ = M⁻¹ f``, the unconstrained hot path of every integrator. On entries the solve stays on entries too,
-    so derivatives and solve are one fused elementwise computation."""
+    """``q̈ = M⁻¹ f``, the unconstrained hot path of every integrator, by the problem's backend (on entries the
+    solve stays on entries; a large tree takes the articulated-body algorithm)."""
     t = as_time(t, q)
     problem = problem.routed(q, qdot, t)
-    if problem.route == "entries":
-        M, f = el_entries(problem, q, qdot, t)
-        return shaped_like(q, solve_entries(M, [f], problem.solver)[0])
-    own = structured_dynamics(problem.lagrangian)
-    if own is not None:
-        return own(q, qdot, t, force(problem, q, qdot, t))
-    M, f = el_terms(problem, q, qdot, t)
-    return solve(M, f, problem.solver)
+    return problem.backend.accelerations(problem, q, qdot, t)
 
 
 def momenta(L: Callable) -> Callable:

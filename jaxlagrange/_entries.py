@@ -4,7 +4,8 @@ Why: on the original array program every ``jvp`` in one coordinate carries a den
 zeros that XLA cannot drop. On the scalarized program (``_scalarize``) JAX's symbolic zeros skip every term that
 does not depend on the differentiated coordinate, and derivatives plus the ``LDLᵀ`` solve are one straight-line
 elementwise computation that XLA fuses into a single loop over the batch. Forward mode only: tracing reverse mode
-costs far more per primitive. ``_problem.Problem.routed`` decides when this route is used.
+costs far more per primitive. ``_route`` decides when this route is used; ``_backends.entries`` is the backend
+that evaluates the engine's terms, solves and projections from these entries.
 
 Everything here works on lists of 0-d arrays: ``M`` is a nested list (``M[i][j]`` and ``M[j][i]`` are the same
 object), vectors are lists. A state may come as ``(n,)`` arrays or as tuples of ``n`` scalars: the integrators
@@ -17,11 +18,16 @@ outside their range: the caller redoes such a step exactly).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
-from ._problem import Problem, call_forces
+from ._calls import call_forces
 from ._scalarize import scalarize
+
+if TYPE_CHECKING:
+    from ._problem import Problem
 
 
 def put(xs: list, i: int, x) -> list:

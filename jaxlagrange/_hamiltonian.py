@@ -15,11 +15,11 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from ._calls import call_forces
 from ._checks import check_newton_options
 from ._dynamics import mass_matrix, momenta
 from ._linalg import lu_solve
 from ._newton import default_tol, newton, polish
-from ._problem import call_forces
 from ._pytree import combine, partition
 from ._system import System
 

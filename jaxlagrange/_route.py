@@ -8,6 +8,14 @@ XLA:CPU, float64:
 ================================  ==================================================================================
 choice                            rule (and why)
 ================================  ==================================================================================
+backend (``_backends``): how      the route names it: ``"entries"`` → ``entries.ENTRIES`` (``M``, ``f``, solves and
+``M q̈ = f`` is evaluated          projections on scalar entries); ``"arrays"`` → ``arrays.ARRAYS`` (autodiff of ``L``
+                                  on arrays), except for a Lagrangian that carries its own terms (the attribute
+                                  ``euler_lagrange_terms``: a ``jl.multibody`` tree), ``tree.TREE`` (those terms in
+                                  place of autodiff, the same ones at a cost that grows with the tree), and
+                                  ``tree.ARTICULATED`` where it also carries ``forward_dynamics`` (unconstrained
+                                  ``q̈`` by the articulated-body algorithm; see ``tree_backend``). Such a
+                                  Lagrangian is not traced for the entry route: nothing for it to fuse.
 ``route``: ``"entries"`` or       ``"entries"`` (``_entries``: scalar entries, one fused loop) when ``n ≤ 6`` and the
 ``"arrays"``                      straight-line program stays within ``_ENTRIES_BUDGET`` scalar operations, except
                                   under reverse mode for fewer than ``_FAST_MIN_BATCH`` trajectories whose ``L`` or
@@ -70,7 +78,9 @@ tree's ``M q̈ = f``                constant geometry folded at trace time) whil
                                   37 against 34 at N = 32, 335 against 114 at N = 64.
 ================================  ==================================================================================
 
-A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop.
+A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop. So is a backend: the
+problem carries it (``Problem.backend``) and everything downstream calls it, never asking which one it is. Adding a
+backend is one module in ``_backends`` and its row here (``backend`` below).
 """
 
 from __future__ import annotations
@@ -80,7 +90,20 @@ import math
 
 import numpy as np
 
-__all__ = ["Route", "Workload", "decide", "entries_fit", "fits_entries_size", "segments", "tree_backend"]
+from ._backends import Backend, arrays, entries, tree
+
+__all__ = [
+    "Route",
+    "Workload",
+    "backend",
+    "decide",
+    "entries_fit",
+    "fits_entries_size",
+    "for_problem",
+    "measured",
+    "segments",
+    "tree_backend",
+]
 
 # The scalar-entry route is used when ``n ≤ _ENTRIES_MAX`` and the straight-line program stays small: its size is
 # about ``K n (n + 3) / 2`` scalar operations for a Lagrangian of ``K`` scalar operations, and XLA's compile time
@@ -149,6 +172,36 @@ def entries_fit(n: int, size: int | None) -> bool:
     """Whether the scalar-entry program of a Lagrangian of ``size`` scalar operations in ``n`` coordinates is small
     enough to compile (module table)."""
     return n <= _ENTRIES_MAX and size is not None and size * n * (n + 3) // 2 <= _ENTRIES_BUDGET
+
+
+# The backend of each route by name (the module table's first row); a Lagrangian's own terms take the array route's
+# place (``tree.of``).
+_BACKENDS = {"entries": entries.ENTRIES, "arrays": arrays.ARRAYS}
+
+
+def backend(route: str, L) -> Backend | None:
+    """The backend of ``route`` (``"entries"`` or ``"arrays"``) for the Lagrangian ``L`` (module table): on the
+    array route a Lagrangian that carries its own terms takes the tree backend; ``"auto"``: ``None``, undecided."""
+    if route == "auto":
+        return None
+    if route not in _BACKENDS:
+        raise ValueError(f"unknown route {route!r}: use 'auto' or one of {', '.join(map(repr, _BACKENDS))}")
+    own = tree.of(L) if route == "arrays" else None
+    return _BACKENDS[route] if own is None else own
+
+
+def measured(n: int, L) -> bool:
+    """Whether ``L``'s program (in ``n`` coordinates) is traced and measured for the entry route at all: not beyond
+    ``_ENTRIES_MAX``, and not for a Lagrangian that carries its own terms (the tree backend)."""
+    return fits_entries_size(n) and tree.of(L) is None
+
+
+def for_problem(L, n: int, size: int | None, trig: bool, fast_math: bool) -> tuple[Backend, bool]:
+    """``(backend, fast_math)`` of a problem decided on its own (``Problem.routed``, outside ``simulate``): the entry
+    route when ``entries_fit(n, size)``, else the array route; the polynomials only on the entry route and only
+    for a program that calls ``sin``/``cos``."""
+    route = "entries" if entries_fit(n, size) else "arrays"
+    return backend(route, L), bool(fast_math) and route == "entries" and trig
 
 
 def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route: str | None = None) -> Route:

@@ -87,3 +87,44 @@ def test_cli_is_thin():
                 assert not any(n.startswith(("jax.lax", "jax.numpy", "scipy")) for n in names), (
                     f"{path.name} imports numerics ({names}): integration, fitting and figures belong to the library"
                 )
+
+
+# What only the route table and the backends may do: name a representation and branch on it, or look up the
+# terms a Lagrangian carries itself (``jaxlagrange/_backends``, chosen by ``_route``)
+_REPRESENTATION_HOMES = ("jaxlagrange/_route.py", "jaxlagrange/_backends/")
+_OWN_TERMS = ("euler_lagrange_terms", "forward_dynamics")
+
+
+def _branches_on_representation(tree) -> list[tuple[int, str]]:
+    """``(line, what)`` for every ``route ==``/``route !=`` comparison, ``structured_terms(…)`` or
+    ``structured_dynamics(…)`` call and ``getattr``/``hasattr`` of a Lagrangian's own terms in ``tree``."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Compare) and any(isinstance(op, (ast.Eq, ast.NotEq)) for op in node.ops):
+            for side in (node.left, *node.comparators):
+                name = side.attr if isinstance(side, ast.Attribute) else getattr(side, "id", None)
+                if name == "route":
+                    out.append((node.lineno, "route ==/!="))
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+            if name in ("structured_terms", "structured_dynamics"):
+                out.append((node.lineno, f"{name}(...)"))
+            if name in ("getattr", "hasattr") and any(
+                isinstance(a, ast.Constant) and a.value in _OWN_TERMS for a in node.args
+            ):
+                out.append((node.lineno, f"{name}(..., {node.args[1].value!r})"))
+    return out
+
+
+def test_only_the_route_table_and_the_backends_branch_on_the_representation():
+    # one backend per representation (entries, arrays, a Lagrangian's own terms), chosen once by ``_route``: a line
+    # of shared code must not need to know which one it runs on
+    offenders = []
+    for path in sorted(PKG.rglob("*.py")):
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith(_REPRESENTATION_HOMES):
+            continue
+        found = _branches_on_representation(ast.parse(path.read_text()))
+        offenders += [f"{rel}:{line}: {what}" for line, what in found]
+    assert not offenders, "branching on the representation outside _route.py and _backends/:\n" + "\n".join(offenders)

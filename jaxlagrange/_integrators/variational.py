@@ -7,11 +7,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from .._calls import as_time, call_forces
 from .._constraints import constraint_terms
 from .._dynamics import mass
 from .._linalg import lu_solve, solve
 from .._motion import solve as solve_motion
-from .._problem import as_time, call_forces
 from .base import AbstractIntegrator
 
 

@@ -1,0 +1,90 @@
+"""The backend of a Lagrangian that carries its own Euler–Lagrange terms: a ``jl.multibody`` tree.
+
+Such a Lagrangian (a ``multibody.Model``, a ``Coupled`` one) has the attribute ``euler_lagrange_terms``,
+``(q, q̇, t) -> (M, f)`` of ``M q̈ = f`` without forces: ``M = ∂²L/∂q̇∂q̇`` by the composite-rigid-body algorithm and
+``f = ∂L/∂q − (∂²L/∂q̇∂q) q̇`` by recursive Newton–Euler (the tree's own choice of unrolled or loops is
+``_route.tree_backend``, made when the Model is built). They are the same terms as autodiff of ``L`` gives, at a
+cost that grows with the tree rather than with ``L``'s program; ``L`` stays the definition (what the variational
+integrator and the energy differentiate). A large tree also carries ``forward_dynamics``,
+``(q, q̇, t, Q) -> q̈`` solving ``M q̈ = f + Q`` by the articulated-body algorithm (O(N) per state, no ``M``
+formed): with it the unconstrained ``q̈`` takes that algorithm (``articulated``). A ``jl.System`` is looked
+through to its ``lagrangian``.
+
+Constrained motion and the projection use the terms with the dense solves (``dense``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import TYPE_CHECKING, ClassVar
+
+from .._calls import force
+from .._linalg import solve
+from .._system import System
+from . import dense
+
+if TYPE_CHECKING:
+    from .._problem import Problem
+
+
+def _own(L, attribute: str) -> Callable | None:
+    while isinstance(L, System):
+        L = L.lagrangian
+    return getattr(L, attribute, None)
+
+
+def structured_terms(L) -> Callable | None:
+    """``L``'s own ``(q, q̇, t) -> (M, f)`` (the attribute ``euler_lagrange_terms``), else ``None``."""
+    return _own(L, "euler_lagrange_terms")
+
+
+def structured_dynamics(L) -> Callable | None:
+    """``L``'s own ``(q, q̇, t, Q) -> q̈`` (the attribute ``forward_dynamics``), else ``None``."""
+    return _own(L, "forward_dynamics")
+
+
+@dataclasses.dataclass(frozen=True)
+class Tree:
+    """The backend of a Lagrangian's own terms; ``articulated``: its unconstrained ``q̈`` by its own forward
+    dynamics (module docstring)."""
+
+    articulated: bool = False
+    # the route table's array column: the tree's terms take the place of autodiff there
+    route: ClassVar[str] = "arrays"
+
+    @property
+    def name(self) -> str:
+        return "articulated" if self.articulated else "tree"
+
+    def mass(self, problem: Problem, q, qdot, t):
+        return structured_terms(problem.lagrangian)(q, qdot, t)[0]
+
+    def el_terms(self, problem: Problem, q, qdot, t):
+        M, f = structured_terms(problem.lagrangian)(q, qdot, t)
+        return M, f + force(problem, q, qdot, t)
+
+    def accelerations(self, problem: Problem, q, qdot, t):
+        if self.articulated:
+            return structured_dynamics(problem.lagrangian)(q, qdot, t, force(problem, q, qdot, t))
+        M, f = self.el_terms(problem, q, qdot, t)
+        return solve(M, f, problem.solver)
+
+    def constrained_accelerations(self, problem: Problem, q, qdot, t):
+        M, f = self.el_terms(problem, q, qdot, t)
+        return dense.constrained_accelerations(M, f, problem, q, qdot, t)
+
+    def project_state(self, problem: Problem, q, qdot, t, iters: int):
+        return dense.project_state(self.mass(problem, q, qdot, t), problem, q, qdot, t, iters)
+
+
+TREE = Tree()
+ARTICULATED = Tree(articulated=True)
+
+
+def of(L) -> Tree | None:
+    """The tree backend for ``L`` if it carries its own terms (``ARTICULATED`` when it also carries its forward
+    dynamics), else ``None``."""
+    if structured_terms(L) is None:
+        return None
+    return ARTICULATED if structured_dynamics(L) is not None else TREE
