@@ -132,3 +132,36 @@ def test_constrained_runs_take_sqrt_segments_under_reverse_mode_only():
     assert r.remat and r.chunk is not None and 15 <= r.chunk <= 63
     r = decide(Workload(**w))  # forward: one flat scan
     assert (r.block, r.chunk) == (None, None)
+
+
+def test_each_route_names_its_backend_and_the_problem_carries_it():
+    # the table's routes by name, a Lagrangian that carries its own terms (and forward dynamics) on the array route,
+    # and a clear refusal of a route that does not exist
+    from jaxlagrange._backends import arrays, entries, tree
+    from jaxlagrange._problem import make_problem
+
+    class Own:  # a Lagrangian with its own Euler–Lagrange terms, as a multibody tree has
+        def __call__(self, q, v, t):
+            return 0.5 * v @ v
+
+        euler_lagrange_terms = staticmethod(lambda q, v, t: (jnp.eye(q.shape[0]), jnp.zeros_like(q)))
+
+    class OwnDynamics(Own):
+        forward_dynamics = staticmethod(lambda q, v, t, Q: Q)
+
+    plain = lambda q, v, t: 0.5 * v @ v  # noqa: E731
+    assert _route.backend("entries", plain) is entries.ENTRIES
+    assert _route.backend("arrays", plain) is arrays.ARRAYS
+    assert _route.backend("arrays", Own()) is tree.TREE
+    assert _route.backend("arrays", jl.System(OwnDynamics())) is tree.ARTICULATED
+    assert _route.backend("entries", Own()) is entries.ENTRIES  # forced: the entry route traces L itself
+    assert _route.backend("auto", plain) is None
+    with pytest.raises(ValueError, match="unknown route 'scalar'"):
+        _route.backend("scalar", plain)
+    q = jnp.ones(2)
+    problem = make_problem(Own()).routed(q, q, 0.0)
+    assert (problem.backend, problem.route) == (tree.TREE, "arrays")
+    assert make_problem(plain).routed(q, q, 0.0).backend is entries.ENTRIES
+    # the backend is static: equal problems share one treedef, so one compiled program
+    assert jax.tree_util.tree_structure(problem) == jax.tree_util.tree_structure(problem.replace(route="arrays"))
+    np.testing.assert_allclose(jl.accelerations(OwnDynamics())(q, q, 0.0), jnp.zeros(2))
