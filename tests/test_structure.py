@@ -1,5 +1,6 @@
 """The package's structure: imports run one way (no cycles, function-level imports included), and the command line
-holds no numerics (no CLI module over ~400 lines, none that imports jax's numerics directly)."""
+holds no numerics (no CLI module over ~400 lines, none that imports jax's numerics directly), and functions read as
+stages (none over 80 lines of code, ``simulate``'s body at most 60)."""
 
 import ast
 from pathlib import Path
@@ -87,3 +88,46 @@ def test_cli_is_thin():
                 assert not any(n.startswith(("jax.lax", "jax.numpy", "scipy")) for n in names), (
                     f"{path.name} imports numerics ({names}): integration, fitting and figures belong to the library"
                 )
+
+
+def _code_lines(node, lines: list[str]) -> int:
+    """The lines of code in a function's body: after its docstring, without blank lines and comment lines (the
+    lines of the functions defined inside it count towards it too)."""
+    body = node.body
+    if (
+        isinstance(body[0], ast.Expr)
+        and isinstance(body[0].value, ast.Constant)
+        and isinstance(body[0].value.value, str)
+    ):
+        body = body[1:]
+    if not body:
+        return 0
+    return sum(
+        1 for line in lines[body[0].lineno - 1 : node.end_lineno] if line.strip() and not line.strip().startswith("#")
+    )
+
+
+def _function_lengths():
+    for path in sorted(PKG.rglob("*.py")):
+        text = path.read_text()
+        lines = text.splitlines()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                yield f"{path.relative_to(ROOT)}:{node.lineno} {node.name}", _code_lines(node, lines)
+
+
+def test_no_function_over_80_lines():
+    # a function reads as stages of a screen each (issue 31): none longer than 80 lines of code, docstring aside
+    long = sorted((n, where) for where, n in _function_lengths() if n > 80)
+    assert not long, "functions over 80 lines of code: " + ", ".join(f"{where} ({n})" for n, where in long)
+
+
+def test_simulate_reads_as_stages():
+    # simulate's body is the list of its stages (check, route, step, loop, Trajectory): at most 60 lines
+    lengths = dict(_function_lengths())
+    (n,) = [
+        n
+        for where, n in lengths.items()
+        if where.startswith("jaxlagrange/_simulate.py:") and where.endswith(" simulate")
+    ]
+    assert n <= 60, f"simulate's body has {n} lines of code, docstring aside"
