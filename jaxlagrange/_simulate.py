@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import math
 from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -116,8 +117,24 @@ def _knot(U, k, hold: int):
     jax.jit, static_argnames=("static", "integrator", "steps", "save_every", "plan", "mesh", "hold", "ev_static")
 )
 def _run(
-    data, state, failed, k0, t0, dt, U, ev_data=None, rec=None, *, static, integrator, steps, save_every, plan, mesh,
-    hold, ev_static=None
+    data,
+    state,
+    failed,
+    k0,
+    t0,
+    dt,
+    U,
+    ev_data=None,
+    rec=None,
+    *,
+    static,
+    integrator,
+    steps,
+    save_every,
+    plan,
+    mesh,
+    hold,
+    ev_static=None,
 ):
     """``steps`` steps of the batch from ``state`` at step ``k0``; returns the final ``state``, ``failed`` (the
     1-based step of each element's first failure, ``-1`` while none) and the ``steps // save_every`` saves.
@@ -190,107 +207,128 @@ def _run_local(
     # the route (``_route.decide``) is already in the problem: its route, fast_math and staged
     problem = combine(data, static)
     events = None if ev_static is None else combine(ev_data, ev_static)
-    n_saves = steps // save_every
-    block, chunk = plan.block, plan.chunk
-    fast = problem.fast_math
     # With the fast sin/cos the batch is carried as one (B,) array per coordinate (see ``_entries``): measured on
     # the double pendulum, that layout is what lets XLA vectorize the polynomials (1.8× faster than (B, n) rows),
     # while with XLA's own sin/cos calls the (B, n) layout is faster (1.8×), so each route keeps its best layout
     entrywise = plan.columns
     if entrywise:
         state = jax.tree_util.tree_map(_columns, state)
+    step = _step(problem, integrator, events, t0, dt, U, hold)
+    if plan.remat:
+        # reverse mode then recomputes each step next to its transpose instead of storing the step's
+        # intermediates: faster on CPU (``_route``), and a segment costs its carries only
+        step = jax.checkpoint(step)
+    save = _save(problem, integrator, step, t0, dt, save_every, plan.chunk, entrywise)
+    (k, state, failed, rec), (qs, vs) = _scan_saves(save, (k0, state, failed, rec), steps // save_every, plan.block)
+    if entrywise:
+        state = _stack_state(state)
+    # saves come out as (S, B, n): batch first, as Trajectory has it
+    return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1), rec
+
+
+def _step(problem: Problem, integrator, events, t0, dt, U, hold: int | None) -> Callable:
+    """The loop's step of the batch, ``(k, s, failed, rec) -> (k + 1, s', failed', rec')``: the integrator's step
+    from ``t = t0 + k dt`` with knot ``k // hold`` of ``U`` held over it, redone exactly where the fast sin/cos
+    failed, cut at the events' crossings, and each element's first failed step (non-finite, not converged, run
+    away) kept in ``failed`` (1-based, ``-1`` while none)."""
     exact = problem.replace(fast_math=False, staged=False)
-    arrays = exact.replace(route="arrays")
-
-    def observe(s):
-        q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
-        if entrywise:
-            q, v = jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
-        return q, v
-
-    def advance(prob, s, t, u):
-        # with controls the step's input is bound into the problem for the whole step (``with_input``)
-        if u is None:
-            s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
-        elif u.ndim == 1:
-            s, ok = jax.vmap(lambda x: integrator.step(with_input(prob, u), x, t, dt))(s)
-        else:
-            s, ok = jax.vmap(lambda x, ui: integrator.step(with_input(prob, ui), x, t, dt))(s, u)
-        q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
-        return s, ok & _all_finite(q) & _all_finite(v)
-
-    def sides(s):  # (q, q̇) in the state's own layout: (B, n) arrays, or (B,) columns on the entry route
-        return jax.vmap(lambda x: integrator.observe(problem, x))(s)
-
-    def k_global(t):
-        return jnp.round((t - t0) / dt)
-
-    def cut_at_events(s, s_new, good, t, u, rec):
-        """The step redone for the trajectories whose guards crossed in it (``_events.step_with_events``), under
-        one batch-level cond: a step in which no guard fires costs two guard evaluations per trajectory."""
-        def where(mask, a, b):  # per trajectory, on (B, n) rows and (B,) columns alike
-            def pick(a, b):
-                return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
-
-            return jax.tree_util.tree_map(pick, a, b)
-
-        stopped = rec[7]
-        s_new = where(stopped, s, s_new)
-        g0 = jax.vmap(lambda x: _events.guards(events, x, t))(s)
-        g1 = jax.vmap(lambda x: _events.guards(events, x, t + dt))(s_new)
-        crossing = jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1)
-        # a run that starts on a guard (a stride map, just after an impact) leaves it without firing it
-        crossing = crossing & ~((k_global(t) == 0) & _events.on_guard(g0))
-        fire = jnp.any(crossing, axis=-1) & ~stopped
-
-        def handle():
-            def step_of(prob, x, t, h):
-                return integrator.step(prob, x, t, h)[0]
-
-            x_ev, rec_ev = _events.cut_compacted(
-                # the array route: the located steps are few, and the entry route's fused programs would
-                # multiply the compile time by the locator's many traced steps
-                lambda ui: arrays if ui is None else with_input(arrays, ui),
-                events,
-                step_of,
-                s,
-                t,
-                dt,
-                u,
-                None if u is None or u.ndim == 1 else 0,
-                rec,
-                fire,
-            )
-            return where(fire, x_ev, s_new), rec_ev
-
-        s_new, rec = jax.lax.cond(jnp.any(fire), handle, lambda: (s_new, rec))
-        q, v = sides(s_new)
-        return s_new, good & _all_finite(q) & _all_finite(v), rec
 
     def step(carry):
         k, s, failed, rec = carry
         t = t0 + k * dt
         u = _knot(U, k, hold)
-        s_new, good = advance(problem, s, t, u)
-        if fast:
+        s_new, good = _advance(integrator, problem, s, t, dt, u)
+        if problem.fast_math:
             # the fast sin/cos give NaN outside their range: redo the whole batch's step exactly, under one
             # batch-level cond, when an element that has not failed before came out non-finite
             redo = jnp.any(~good & (failed < 0))
-            s_new, good = jax.lax.cond(redo, lambda: advance(exact, s, t, u), lambda: (s_new, good))
+            s_new, good = jax.lax.cond(redo, lambda: _advance(integrator, exact, s, t, dt, u), lambda: (s_new, good))
         if events is not None:
-            s_new, good, rec = cut_at_events(s, s_new, good, t, u, rec)
-        good = good & ~_ran_away(sides(s), sides(s_new), dt)
+            s_new, good, rec = _cut_at_events(integrator, problem, events, s, s_new, good, t, t0, dt, u, rec)
+        good = good & ~_ran_away(_sides(integrator, problem, s), _sides(integrator, problem, s_new), dt)
         failed = jnp.where((failed < 0) & ~good, k + 1, failed)
         return k + 1, s_new, failed, rec
 
-    if plan.remat:
-        # reverse mode then recomputes each step next to its transpose instead of storing the step's
-        # intermediates: faster on CPU (``_route``), and a segment costs its carries only
-        step = jax.checkpoint(step)
+    return step
+
+
+def _advance(integrator, prob: Problem, s, t, dt, u):
+    """The integrator's step of the batch ``s`` from ``t``, and whether each element's step can be trusted (it
+    converged and came out finite). With controls, the step's input ``u`` (``(k,)`` shared, ``(B, k)`` one row per
+    element) is bound into the problem for the whole step (``with_input``)."""
+    if u is None:
+        s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
+    elif u.ndim == 1:
+        s, ok = jax.vmap(lambda x: integrator.step(with_input(prob, u), x, t, dt))(s)
+    else:
+        s, ok = jax.vmap(lambda x, ui: integrator.step(with_input(prob, ui), x, t, dt))(s, u)
+    q, v = jax.vmap(lambda x: integrator.observe(prob, x))(s)
+    return s, ok & _all_finite(q) & _all_finite(v)
+
+
+def _sides(integrator, problem: Problem, s):
+    """``(q, q̇)`` of the batch ``s`` in the state's own layout: ``(B, n)`` arrays, or ``(B,)`` columns on the entry
+    route."""
+    return jax.vmap(lambda x: integrator.observe(problem, x))(s)
+
+
+def _where(mask, a, b):
+    """Per trajectory, ``a`` where ``mask`` (``(B,)``) else ``b``, on ``(B, n)`` rows and ``(B,)`` columns alike."""
+
+    def pick(a, b):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (a.ndim - 1)), a, b)
+
+    return jax.tree_util.tree_map(pick, a, b)
+
+
+def _cut_at_events(integrator, problem: Problem, events, s, s_new, good, t, t0, dt, u, rec):
+    """The step from ``s`` at ``t`` to ``s_new`` redone for the trajectories whose guards crossed in it
+    (``_events.cut_compacted``), under one batch-level cond: a step in which no guard fires costs two guard
+    evaluations per trajectory. Returns the step's state, whether it can be trusted, and the events' record."""
+    # the array route: the located steps are few, and the entry route's fused programs would multiply the
+    # compile time by the locator's many traced steps
+    arrays = problem.replace(fast_math=False, staged=False).replace(route="arrays")
+    stopped = rec[7]
+    s_new = _where(stopped, s, s_new)
+    g0 = jax.vmap(lambda x: _events.guards(events, x, t))(s)
+    g1 = jax.vmap(lambda x: _events.guards(events, x, t + dt))(s_new)
+    crossing = jax.vmap(lambda a, b: _events.fired(events, a, b))(g0, g1)
+    # a run that starts on a guard (a stride map, just after an impact) leaves it without firing it
+    crossing = crossing & ~((jnp.round((t - t0) / dt) == 0) & _events.on_guard(g0))
+    fire = jnp.any(crossing, axis=-1) & ~stopped
+
+    def handle():
+        def step_of(prob, x, t, h):
+            return integrator.step(prob, x, t, h)[0]
+
+        x_ev, rec_ev = _events.cut_compacted(
+            lambda ui: arrays if ui is None else with_input(arrays, ui),
+            events,
+            step_of,
+            s,
+            t,
+            dt,
+            u,
+            None if u is None or u.ndim == 1 else 0,
+            rec,
+            fire,
+        )
+        return _where(fire, x_ev, s_new), rec_ev
+
+    s_new, rec = jax.lax.cond(jnp.any(fire), handle, lambda: (s_new, rec))
+    q, v = _sides(integrator, problem, s_new)
+    return s_new, good & _all_finite(q) & _all_finite(v), rec
+
+
+def _save(problem: Problem, integrator, step, t0, dt, save_every: int, chunk: int | None, entrywise: bool):
+    """The body of the scan over saves: ``save_every`` steps (checkpointed in chunks of ``chunk``), then the saved
+    ``(q, q̇)`` as ``(B, n)`` rows, and with holonomic constraints the drift check of the saved state."""
 
     def save(carry, _):
         k, s, failed, rec = _scan_steps(step, carry, save_every, chunk)
-        q, v = observe(s)
+        q, v = jax.vmap(lambda x: integrator.observe(problem, x))(s)
+        if entrywise:
+            q, v = jnp.stack(q, axis=-1), jnp.stack(v, axis=-1)
         if problem.constraints is not None:
             # the constraint drift is checked at every save (once per save, not per step: the drift of a
             # projecting integrator does not come and go between saves)
@@ -298,11 +336,7 @@ def _run_local(
             failed = jnp.where((failed < 0) & ~held, k, failed)
         return (k, s, failed, rec), (q, v)
 
-    (k, state, failed, rec), (qs, vs) = _scan_saves(save, (k0, state, failed, rec), n_saves, block)
-    if entrywise:
-        state = _stack_state(state)
-    # saves come out as (S, B, n): batch first, as Trajectory has it
-    return state, failed, jnp.swapaxes(qs, 0, 1), jnp.swapaxes(vs, 0, 1), rec
+    return save
 
 
 def _stack_state(state):
@@ -567,6 +601,59 @@ def simulate(
         is a ``jl.EventRecord`` (``t (..., K)``, ``q``, ``qdot``, ``qdot_before`` ``(..., K, n)``,
         ``which (..., K)``, ``count``, ``overflow``, ``zeno``, ``stopped`` ``(...)``), else ``None``.
     """
+    # the stages: check and normalize the inputs, decide the route, place the batch (the step itself is built
+    # inside the compiled loop, ``_step``), run the loop, assemble the Trajectory
+    problem, integrator, events = _resolve(
+        L, method, constraints, forces, velocity_constraints, solver, fast_math, events
+    )
+    x = _normalize(q0, qdot0, dt, steps, t0, save_every, save_from, controls)
+    max_events = _check_inputs(problem, events, x, check, max_output_bytes, max_events)
+    problem, plan, route_of, mesh, traced, batched = _decide(problem, integrator, x, devices, fast_math, checkpoint)
+    qf, vf, U, rec = _place(problem, events, x, mesh, batched, max_events)
+    data, static, failed, rec, qs, vs = _loop(
+        problem, integrator, events, x, qf, vf, U, rec, mesh, plan, route_of, progress, traced
+    )
+    traj = _finish(
+        data,
+        qs,
+        vs,
+        failed,
+        x.t0,
+        x.dt,
+        U,
+        static=static,
+        save_every=x.save_every,
+        batch=x.batch,
+        hold=x.hold,
+        first=x.first,
+    )
+    return traj if rec is None else traj._replace(events=_events.finish_record(rec, math.prod(x.batch), x.batch))
+
+
+class _Inputs(NamedTuple):
+    """``simulate``'s inputs, checked and normalized: the batch flattened to ``qf``, ``vf`` ``(B, n)`` (``batch`` its
+    shape), ``t0`` and ``dt`` in their ``dtype``, the saves (the first after step ``first``, then ``n_saves`` more
+    every ``save_every`` steps), the controls ``U`` (``None``, ``(K, k)`` or ``(B, K, k)``, each knot held over
+    ``hold`` steps), and ``rows``: one state ``(q, q̇)`` and one input row (or ``None``) to trace the problem with."""
+
+    qf: Any
+    vf: Any
+    batch: tuple
+    dtype: Any
+    t0: Any
+    dt: Any
+    steps: int
+    save_every: int
+    first: int
+    n_saves: int
+    U: Any
+    hold: int | None
+    rows: tuple
+
+
+def _resolve(L, method, constraints, forces, velocity_constraints, solver, fast_math, events):
+    """The problem (``make_problem``), the integrator and the events (a System's own by default), refused where
+    they do not go together."""
     problem = make_problem(L, constraints, forces, velocity_constraints, solver)
     integrator = get_integrator(method)
     if fast_math not in (None, True, False):
@@ -581,6 +668,12 @@ def simulate(
     events = _events.as_events(events)
     if events is not None:
         _events.refuse_events(integrator, problem)
+    return problem, integrator, events
+
+
+def _normalize(q0, qdot0, dt, steps, t0, save_every, save_from, controls) -> _Inputs:
+    """The states, time grid, saves and controls checked, and the batch (broadcast against the controls' batch
+    axes) flattened to ``(B, n)``."""
     steps = check_steps(steps)
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
@@ -609,18 +702,37 @@ def simulate(
     dt = jnp.asarray(dt, dtype)
     # one state and one input row for the checks and the route, which only trace them (their shapes and dtypes
     # matter, not their values): NumPy zeros where nothing is traced, as an eager slice costs a dispatch each
-    q_row, v_row, u_row = (
+    rows = tuple(
         None if x is None else x.reshape(-1, x.shape[-1])[0] if is_tracer(x) else np.zeros(x.shape[-1:], x.dtype)
         for x in (qf, vf, U)
     )
-    _check_forces_input(problem, q_row, v_row, t0, u_row)
-    m = check_structure(problem if U is None else with_input(problem, u_row), q_row, v_row, t0)
-    check_output_size(B, n_saves + 1, n, m if problem.constrained else 0, dtype, max_output_bytes, save_every)
+    return _Inputs(qf, vf, batch, dtype, t0, dt, steps, save_every, first, n_saves, U, hold, rows)
+
+
+def _check_inputs(problem: Problem, events, x: _Inputs, check: bool, max_output_bytes, max_events) -> int:
+    """The problem traced on one state (forces against the controls, structure), the output's size, the events,
+    and with ``check`` the concrete states' values. Returns ``max_events``, checked."""
+    q_row, v_row, u_row = x.rows
+    B, n = x.qf.shape
+    _check_forces_input(problem, q_row, v_row, x.t0, u_row)
+    m = check_structure(problem if x.U is None else with_input(problem, u_row), q_row, v_row, x.t0)
+    check_output_size(B, x.n_saves + 1, n, m if problem.constrained else 0, x.dtype, max_output_bytes, x.save_every)
     if events is not None:
-        max_events = _events.check_max_events(max_events, B, n, dtype, max_output_bytes)
-        _events.check_events(events, qf[0], vf[0], t0)
+        max_events = _events.check_max_events(max_events, B, n, x.dtype, max_output_bytes)
+        _events.check_events(events, x.qf[0], x.vf[0], x.t0)
     if check:
-        check_state(problem, qf, vf, t0)  # the structure was checked just above
+        check_state(problem, x.qf, x.vf, x.t0)  # the structure was checked just above
+    return max_events
+
+
+def _decide(problem: Problem, integrator, x: _Inputs, devices, fast_math, checkpoint):
+    """The route of the run (``_route.decide``, from what a trial trace of the problem found out): returns the
+    problem with its route, fast_math and staging set, the plan of the saves' run (``None`` without saves),
+    ``route_of(steps, save_every)`` for runs of other lengths, the mesh the batch is split over (or ``None``), and
+    whether the run is traced (inside an outer ``jit``) and batched (under an outer ``vmap``)."""
+    qf, vf, t0, dt, U = x.qf, x.vf, x.t0, x.dt, x.U
+    q_row, v_row, u_row = x.rows
+    B, n = qf.shape
     traced = is_tracer(qf, vf, t0, dt, U)
     batched = is_batched(qf, vf, t0, dt, problem, U)
     mesh = _batch_mesh(B, devices, traced)
@@ -629,105 +741,91 @@ def simulate(
         _route.Workload,
         batch=-(-B // (1 if mesh is None else mesh.size)),
         n=n,
-        state_bytes=2 * n * jnp.dtype(dtype).itemsize,
+        state_bytes=2 * n * jnp.dtype(x.dtype).itemsize,
         size=size,
         trig=trig,
         lookup=lookup,
-        fast_dtype=has_fast_path(dtype) and jax.default_backend() == "cpu",
+        fast_dtype=has_fast_path(x.dtype) and jax.default_backend() == "cpu",
         reverse=is_reverse(qf, vf, t0, dt, problem, U),
         batched=batched,
         entrywise=integrator.entrywise,
         constrained=problem.constraints is not None,
     )
 
-    def route_of(run_steps: int, every: int = save_every) -> _route.Route:
+    def route_of(run_steps: int, every: int = x.save_every) -> _route.Route:
         return _route.decide(
             workload(steps=run_steps, save_every=every), fast_math=fast_math, checkpoint=checkpoint, **_FORCED
         )
 
-    plan = route_of(n_saves * save_every) if n_saves else None
-    decided = plan or route_of(max(first, 1))
+    plan = route_of(x.n_saves * x.save_every) if x.n_saves else None
+    decided = plan or route_of(max(x.first, 1))
     problem = problem.replace(route=decided.route, fast_math=decided.fast_math, staged=decided.staged)
+    return problem, plan, route_of, mesh, traced, batched
 
-    meter = as_progress_meter(progress)
-    chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
-    per = _route.near_divisor(n_saves, max(1, n_saves // chunks))
-    sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
 
+def _place(problem: Problem, events, x: _Inputs, mesh, batched: bool, max_events: int):
+    """The batch ``qf``, ``vf`` (and per-trajectory controls) padded for the loop and split over the mesh's
+    devices, and the events' empty record (``None`` without events)."""
     # Each device's share is padded to a multiple of _LANES when the fast polynomials run: XLA:CPU evaluates a
     # vectorized loop's remainder with scalar code that rounds differently (measured: the 19th of 19 trajectories
     # differed in the last bits from the same trajectory in a batch of 48), so without the padding a
     # trajectory's last bits would depend on the batch size and on the split over devices.
     per = _LANES if problem.fast_math and not batched else 1
     unit = per * (1 if mesh is None else mesh.size)
+    B, n = x.qf.shape
     B_run = -(-B // unit) * unit
-    qf, vf = _pad(qf, B_run), _pad(vf, B_run)
+    qf, vf, U = _pad(x.qf, B_run), _pad(x.vf, B_run), x.U
     per_element = U is not None and U.ndim == 3
     if per_element:
         U = _pad(U, B_run)
+    rec = None if events is None else _events.empty_record(B_run, max_events, n, x.dtype)
     if mesh is not None:
         split = NamedSharding(mesh, PartitionSpec(_BATCH))
         qf, vf = jax.device_put(qf, split), jax.device_put(vf, split)
         if per_element:
             U = jax.device_put(U, split)
+        if rec is not None:
+            rec = jax.device_put(rec, split)
+    return qf, vf, U, rec
 
+
+def _loop(problem: Problem, integrator, events, x: _Inputs, qf, vf, U, rec, mesh, plan, route_of, progress, traced):
+    """The run, in compiled calls of ``_run``: the transient up to ``save_from`` (its last state the first save),
+    then the saves, in a few equal chunks when a progress meter is told after each. Returns the problem's
+    ``data`` and ``static``, the final ``failed`` and ``rec``, and the saved parts of ``q`` and ``q̇``."""
+    meter = as_progress_meter(progress)
+    n_saves, save_every = x.n_saves, x.save_every
+    chunks = 1 if traced or isinstance(meter, NoProgressMeter) else max(1, min(meter.chunks, n_saves))
+    per = _route.near_divisor(n_saves, max(1, n_saves // chunks))
+    sizes = [per] * (n_saves // per) + ([n_saves % per] if n_saves % per else [])
     data, static = partition(problem)
     ev_data, ev_static = (None, None) if events is None else partition(events)
-    rec = None if events is None else _events.empty_record(B_run, max_events, n, dtype)
-    if mesh is not None and rec is not None:
-        rec = jax.device_put(rec, split)
-    state = _init(data, qf, vf, t0, static=static, integrator=integrator)
-    failed = np.full((B_run,), -1, np.int32)  # NumPy: no dispatch until the first jitted call takes them
+    state = _init(data, qf, vf, x.t0, static=static, integrator=integrator)
+    failed = np.full((qf.shape[0],), -1, np.int32)  # NumPy: no dispatch until the first jitted call takes them
     k = np.zeros((), np.int32)
     qs, vs = [jnp.expand_dims(qf, 1)], [jnp.expand_dims(vf, 1)]
-    handle = None if chunks == 1 else meter.start(steps, f"{type(integrator).__name__} dt={float(dt):g}")
+
+    def run(state, failed, k, rec, steps, every, plan):
+        return _run(
+            data, state, failed, k, x.t0, x.dt, U, ev_data, rec, ev_static=ev_static, static=static,
+            integrator=integrator, steps=steps, save_every=every, plan=plan, mesh=mesh, hold=x.hold,
+        )  # fmt: skip
+
+    handle = None if chunks == 1 else meter.start(x.steps, f"{type(integrator).__name__} dt={float(x.dt):g}")
     try:
-        if first:
+        if x.first:
             # the transient: one save of its last state, the steps in between in a scan with no outputs
-            state, failed, q_c, v_c, rec = _run(
-                data,
-                state,
-                failed,
-                k,
-                t0,
-                dt,
-                U,
-                ev_data,
-                rec,
-                ev_static=ev_static,
-                static=static,
-                integrator=integrator,
-                steps=first,
-                save_every=first,
-                plan=route_of(first, first),
-                mesh=mesh,
-                hold=hold,
-            )
-            k = k + first
+            state, failed, q_c, v_c, rec = run(state, failed, k, rec, x.first, x.first, route_of(x.first, x.first))
+            k = k + x.first
             qs, vs = [q_c], [v_c]
             if handle is not None:
                 handle.update(int(k))
         for size in sizes:
-            state, failed, q_c, v_c, rec = _run(
-                data,
-                state,
-                failed,
-                k,
-                t0,
-                dt,
-                U,
-                ev_data,
-                rec,
-                ev_static=ev_static,
-                static=static,
-                integrator=integrator,
-                steps=size * save_every,
-                save_every=save_every,
-                plan=plan if len(sizes) == 1 else route_of(size * save_every),
-                mesh=mesh,
-                hold=hold,
+            n = size * save_every
+            state, failed, q_c, v_c, rec = run(
+                state, failed, k, rec, n, save_every, plan if len(sizes) == 1 else route_of(n)
             )
-            k = k + size * save_every
+            k = k + n
             qs.append(q_c)
             vs.append(v_c)
             if handle is not None:
@@ -736,18 +834,4 @@ def simulate(
     finally:
         if handle is not None:
             handle.close()
-    traj = _finish(
-        data,
-        tuple(qs),
-        tuple(vs),
-        failed,
-        t0,
-        dt,
-        U,
-        static=static,
-        save_every=save_every,
-        batch=batch,
-        hold=hold,
-        first=first,
-    )
-    return traj if rec is None else traj._replace(events=_events.finish_record(rec, B, batch))
+    return data, static, failed, rec, tuple(qs), tuple(vs)
