@@ -15,7 +15,7 @@ from ._checks import check_dt, check_initial_state, check_save_every, check_stat
 from ._events import as_events
 from ._problem import make_problem, with_input
 from ._pytree import is_tracer
-from ._simulate import FromStep, _check_controls, _check_forces_input, save_grid, simulate
+from ._simulate import FromStep, _check_controls, _check_forces_input, _pad, save_grid, simulate
 from ._trajectory import Trajectory
 
 _AXIS = "sweep"
@@ -37,14 +37,6 @@ def _leading(params) -> int:
     if len(sizes) != 1:
         raise ValueError(f"sweep: the leaves of params must share one leading size P, got sizes {sorted(sizes)}")
     return sizes.pop()
-
-
-def _pad(x, P_pad: int):
-    # Repeat the last value: a valid parameter, so the padded lanes compute finite, discarded results.
-    P = x.shape[0]
-    if P_pad == P:
-        return x
-    return jnp.concatenate([x, jnp.repeat(x[-1:], P_pad - P, axis=0)])
 
 
 @functools.partial(jax.jit, static_argnames=("model", "mesh", "steps", "shared", "options", "treedef"))
@@ -121,23 +113,59 @@ def sweep(
     collects the whole trajectory on every host, or each process reads its own part through
     ``traj.q.addressable_shards``.
     """
+    # the stages: check and normalize the inputs, check each value's problem, place the values on the devices,
+    # run (or one simulate per value, for a model that cannot be traced), assemble the Trajectory
     steps = check_steps(steps)
     check = simulate_options.pop("check", True)
-    if simulate_options.get("events") is not None:
+    P, q0, qdot0, dtype, shared, U, options, saves = _inputs(
+        params, q0, qdot0, dt, steps, t0, controls, simulate_options
+    )
+    if check:
+        # the checks of simulate, for every value: structure from the first, values (mass matrix, constraints)
+        # for each one that is concrete; inside the sharded call below everything is a tracer
+        _check_values(model, params, P, q0, qdot0, t0, dtype, shared, options, U)
+    mesh, leaves, treedef, q0, qdot0, U = _place(params, P, q0, qdot0, U, shared, devices)
+    try:
+        out = _sweep_run(
+            leaves,
+            q0,
+            qdot0,
+            jnp.asarray(t0, dtype),
+            jnp.asarray(dt, dtype),
+            U,
+            model=model,
+            mesh=mesh,
+            steps=int(steps),
+            shared=shared,
+            options=tuple(sorted(options.items())),
+            treedef=treedef,
+        )
+    except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
+        # the model looks at a parameter's value (``if l <= 0: raise``), so it cannot run on traced values:
+        # one simulate per value instead (it compiles once when the model keeps its parameters as data)
+        return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, options, U)
+    return _trajectory(out, P, t0, dt, dtype, saves)
+
+
+def _inputs(params, q0, qdot0, dt, steps: int, t0, controls, options: dict):
+    """The sweep's inputs checked: ``(P, q0, qdot0, dtype, shared, U, options, (first, n_saves, save_every))``,
+    ``shared`` whether one initial state serves every value, and ``options`` simulate's, with the events a tuple
+    and ``save_from`` resolved to a step."""
+    if options.get("events") is not None:
         # hashable (the options key the compiled sweep): a tuple of jl.Event
-        simulate_options["events"] = as_events(simulate_options["events"])
+        options["events"] = as_events(options["events"])
     P = _leading(params)
     q0, qdot0, dtype = check_states(q0, qdot0)
     check_dt(dt, dtype)
     check_time(t0)
-    save_every = simulate_options.get("save_every", 1)
-    if simulate_options.get("save_from") is None:
+    save_every = options.get("save_every", 1)
+    if options.get("save_from") is None:
         save_every = check_save_every(save_every, steps)
         first, n_saves = 0, steps // save_every
     else:
-        first, n_saves = save_grid(simulate_options["save_from"], t0, dt, steps, save_every)
+        first, n_saves = save_grid(options["save_from"], t0, dt, steps, save_every)
         # resolved here, where t0 and dt are concrete (inside the compiled sweep they are traced)
-        simulate_options = dict(simulate_options, save_from=FromStep(first))
+        options = dict(options, save_from=FromStep(first))
     U = None
     if controls is not None:
         U, _ = _check_controls(controls, steps, dtype)
@@ -149,11 +177,13 @@ def sweep(
         shared = False
     else:
         raise ValueError(f"q0 and qdot0 must have shape (n,) or (P, n) with P = {P}, got {q0.shape}")
-    if check:
-        # the checks of simulate, for every value: structure from the first, values (mass matrix, constraints)
-        # for each one that is concrete; inside the sharded call below everything is a tracer
-        _check_values(model, params, P, q0, qdot0, t0, dtype, shared, simulate_options, U)
+    return P, q0, qdot0, dtype, shared, U, options, (first, n_saves, save_every)
 
+
+def _place(params, P: int, q0, qdot0, U, shared: bool, devices):
+    """The mesh over ``devices`` (default every device), and the parameters' leaves (with their ``treedef``), the
+    initial states and the controls padded to a multiple of the device count (copies of the last value: valid
+    parameters, whose discarded results stay finite) and placed along the mesh where they are swept."""
     devices = jax.devices() if devices is None else list(devices)
     mesh = Mesh(np.asarray(devices), (_AXIS,))
     P_pad = -(-P // len(devices)) * len(devices)
@@ -172,28 +202,16 @@ def sweep(
             q0, qdot0 = jax.device_put(q0, split), jax.device_put(qdot0, split)
         if U is not None and U.ndim == 3:
             U = jax.device_put(U, split)
-    options = tuple(sorted(simulate_options.items()))
-    try:
-        qs, vs, lam, ok, failed_at, events = _sweep_run(
-            leaves,
-            q0,
-            qdot0,
-            jnp.asarray(t0, dtype),
-            jnp.asarray(dt, dtype),
-            U,
-            model=model,
-            mesh=mesh,
-            steps=int(steps),
-            shared=shared,
-            options=options,
-            treedef=treedef,
-        )
-    except (jax.errors.ConcretizationTypeError, jax.errors.TracerBoolConversionError):
-        # the model looks at a parameter's value (``if l <= 0: raise``), so it cannot run on traced values:
-        # one simulate per value instead (it compiles once when the model keeps its parameters as data)
-        return _one_by_one(model, params, P, q0, qdot0, t0, dt, steps, shared, simulate_options, U)
+    return mesh, leaves, treedef, q0, qdot0, U
+
+
+def _trajectory(out, P: int, t0, dt, dtype, saves) -> Trajectory:
+    """The ``Trajectory`` of the sweep's outputs, the padding stripped, at the saved times
+    ``t0 + dt (first + i · save_every)``."""
+    qs, vs, lam, ok, failed_at, events = out
+    first, n_saves, save_every = saves
     ts = jnp.asarray(t0, dtype) + jnp.asarray(dt, dtype) * (first + jnp.arange(n_saves + 1, dtype=dtype) * save_every)
-    if P_pad != P:
+    if qs.shape[0] != P:
         qs, vs, ok, failed_at = qs[:P], vs[:P], ok[:P], failed_at[:P]
         lam = None if lam is None else lam[:P]
         events = None if events is None else jax.tree_util.tree_map(lambda x: x[:P], events)

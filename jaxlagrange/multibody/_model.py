@@ -873,10 +873,44 @@ def assemble(
 
 
 def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
+    # the stages: check the links and joints and index them by name, order them depth first into the Tree, the
+    # inertial parameters and the joint damping (checked), the mimic coupling, the initial state, the Robot
     if mimic not in MIMIC:
         raise ValueError(f"mimic must be one of {MIMIC}, got {_short(mimic)}")
     check_gravity(gravity)
     joints = _locked(joints, lock)
+    by_name, children, parent_of, joint_of, root = _graph(links, joints)
+    tree = _depth_first(by_name, children, root)
+    dtype = jnp.result_type(float)
+    inertials = _inertials(tree, by_name)
+    damping = _damping(tree, parent_of)
+    coupling = _coupling(tree, joint_of) if mimic == "couple" else None
+    out_coords = tree.coords if coupling is None else coupling.coords
+    if coupling is not None:
+        # the damping forces −d ⊙ q̇_full in reduced coordinates, Gᵀ D G: diagonal, as each mimic follows one leader
+        damping = list(np.asarray(coupling.G).T ** 2 @ np.asarray(damping, float))
+    q0, qdot0 = _initial_state(q0, qdot0, out_coords, joint_of, dtype)
+    constraints = TreeConstraints(tree, coupling=coupling) if tree.quaternions() else None
+    links_drawn = tuple((tree.parents[i], i) for i in range(1, len(tree.links)))
+    model = Model(tree, inertials, jnp.stack([jnp.asarray(x, dtype=dtype) for x in gravity]))
+    return Robot(
+        model if coupling is None else Coupled(model, coupling),
+        constraints=constraints,
+        forces=JointForces(jnp.asarray(np.asarray(damping, dtype=float), dtype=dtype) if _is_concrete(damping)
+                           else jnp.stack([jnp.asarray(d, dtype=dtype) for d in damping])),  # fmt: skip
+        q0=q0,
+        qdot0=qdot0,
+        positions=LinkOrigins(tree, coupling),
+        coords=out_coords,
+        links=links_drawn,
+        name=name,
+        joint_limits=_limits(tree, joint_of, out_coords),
+    )
+
+
+def _graph(links, joints):
+    """The links and joints checked and indexed: ``(by_name, children, parent_of, joint_of, root)``, the links by
+    name, each link's child joints, each child link's joint, the joints by name, and the one root link."""
     by_name = {}
     for link in links:
         if link.name in by_name:
@@ -903,13 +937,18 @@ def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
     roots = [n for n in by_name if n not in parent_of]
     if len(roots) != 1:
         raise ValueError(f"the links must form one tree with one root; roots found: {_short(roots)}")
+    return by_name, children, parent_of, joint_of, roots[0]
 
+
+def _depth_first(by_name: Mapping[str, Link], children: Mapping[str, list[Joint]], root: str) -> Tree:
+    """The ``Tree``: the links depth first from ``root``, a link's children in the order of their joints' names,
+    with each joint's origin, axis and first coordinate; ``bodies`` the links that move (behind a moving joint)."""
     order, parents, kinds, jnames, starts, origins, axes, coords = [], [], [], [], [], [], [], []
     moving: list[bool] = []
     n = 0
     # depth first without recursion (a chain of thousands of links): a stack of (link, parent index, joint),
     # children pushed in reverse so that they are visited in the order of their joints' names
-    stack: list[tuple[str, int, Joint | None]] = [(roots[0], -1, None)]
+    stack: list[tuple[str, int, Joint | None]] = [(root, -1, None)]
     while stack:
         link_name, parent, joint = stack.pop()
         i = len(order)
@@ -934,7 +973,7 @@ def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
             stack.append((j.child, i, j))
     if len(order) < len(by_name):
         lost = sorted(set(by_name) - set(order))
-        raise ValueError(f"the links {_short(lost)} are not connected to the root {roots[0]!r} (their joints form "
+        raise ValueError(f"the links {_short(lost)} are not connected to the root {root!r} (their joints form "
                          "a cycle); the links must form one tree")  # fmt: skip
     if len(set(coords)) < len(coords):
         twice = sorted({c for c in coords if coords.count(c) > 1})
@@ -947,8 +986,14 @@ def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
     if n == 0:
         raise ValueError("the robot has no moving joint (for a single free body, as a drone, pass "
                          "floating_base=True)")  # fmt: skip
-    dtype = jnp.result_type(float)
-    inertials = {order[i]: inertial_parameters(l.mass, l.com, l.inertia) for i in bodies for l in [by_name[order[i]]]}
+    return tree
+
+
+def _inertials(tree: Tree, by_name: Mapping[str, Link]) -> dict:
+    """Each moving link's standard inertial parameters about its origin (``inertial_parameters``), by name;
+    checked finite, and not all zero (``M`` would be zero), where concrete."""
+    links = [by_name[tree.links[i]] for i in tree.bodies]
+    inertials = {link.name: inertial_parameters(link.mass, link.com, link.inertia) for link in links}
     if _is_concrete(inertials):
         for link_name, th in inertials.items():
             if not np.all(np.isfinite(np.asarray(th))):
@@ -956,44 +1001,35 @@ def _assemble(links, joints, *, gravity, name, q0, qdot0, mimic, lock) -> Robot:
                                  "large)")  # fmt: skip
         if not any(np.any(np.asarray(th) != 0) for th in inertials.values()):
             raise ValueError("the moving links have no mass and no inertia: the mass matrix would be zero")
-    damping = [0.0] * n
-    for i, link_name in enumerate(order):
+    return inertials
+
+
+def _damping(tree: Tree, parent_of: Mapping[str, Joint]) -> list:
+    """The viscous damping ``d`` of each coordinate (of the tree's coordinates, a revolute, continuous or prismatic
+    joint's own; 0 elsewhere): the forces ``Q = −d ⊙ q̇``."""
+    damping = [0.0] * tree.n
+    for i, link_name in enumerate(tree.links):
         j = parent_of.get(link_name)
         if j is not None and j.kind in ("revolute", "continuous", "prismatic"):
             d = j.damping
             if not isinstance(d, jax.core.Tracer) and not (np.isfinite(d) and d >= 0):
                 raise ValueError(f"joint {j.name!r}: damping must be finite and non-negative, got {_short(d)}")
-            damping[starts[i]] = d
-    coupling = _coupling(tree, joint_of) if mimic == "couple" else None
-    out_coords = tree.coords if coupling is None else coupling.coords
-    nr = len(out_coords)
-    if coupling is not None:
-        # the damping forces −d ⊙ q̇_full in reduced coordinates, Gᵀ D G: diagonal, as each mimic follows one leader
-        damping = list(np.asarray(coupling.G).T ** 2 @ np.asarray(damping, float))
+            damping[tree.starts[i]] = d
+    return damping
+
+
+def _initial_state(q0, qdot0, coords: tuple, joints: Mapping[str, Joint], dtype):
+    """``(q0, q̇0)`` in ``coords``, checked: by default zero angles and lengths, identity quaternions, and rest."""
+    nr = len(coords)
     if q0 is None:
         q0 = np.zeros(nr)
-        for c in (c for c in out_coords if c.endswith(".qw") and c[:-3] in joint_of):
-            q0[out_coords.index(c)] = 1.0
+        for c in (c for c in coords if c.endswith(".qw") and c[:-3] in joints):
+            q0[coords.index(c)] = 1.0
     q0 = jnp.asarray(q0, dtype=dtype)
     qdot0 = jnp.zeros(nr, dtype) if qdot0 is None else jnp.asarray(qdot0, dtype=dtype)
     if q0.shape != (nr,) or qdot0.shape != (nr,):
         raise ValueError(f"q0 and qdot0 must have shape ({nr},), got {q0.shape} and {qdot0.shape}")
-    constraints = TreeConstraints(tree, coupling=coupling) if tree.quaternions() else None
-    links_drawn = tuple((parents[i], i) for i in range(1, len(order)))
-    model = Model(tree, inertials, jnp.stack([jnp.asarray(x, dtype=dtype) for x in gravity]))
-    return Robot(
-        model if coupling is None else Coupled(model, coupling),
-        constraints=constraints,
-        forces=JointForces(jnp.asarray(np.asarray(damping, dtype=float), dtype=dtype) if _is_concrete(damping)
-                           else jnp.stack([jnp.asarray(d, dtype=dtype) for d in damping])),  # fmt: skip
-        q0=q0,
-        qdot0=qdot0,
-        positions=LinkOrigins(tree, coupling),
-        coords=out_coords,
-        links=links_drawn,
-        name=name,
-        joint_limits=_limits(tree, joint_of, out_coords),
-    )
+    return q0, qdot0
 
 
 def _limits(tree: Tree, joints: Mapping[str, Joint], coords: tuple) -> Limits:
