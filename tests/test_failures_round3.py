@@ -228,7 +228,7 @@ def test_fit_json_is_strict_json():
     # parsers (JSON.parse, jq) reject; they are written as null
     import json
 
-    from jaxlagrange.cli.fit import _strict
+    from jaxlagrange.cli._output import strict_json as _strict
 
     record = {"stderr": {"l": [float("inf")]}, "interval95": {"l": [[-float("inf"), float("nan")]]}, "loss": 0.5}
     text = json.dumps(_strict(record), allow_nan=False)

@@ -1,4 +1,4 @@
-"""What the command prints, and how: streams that survive a reader that has gone, and number formatting.
+"""What the command prints, and how: streams that survive a reader that has gone, number formatting, strict JSON.
 
 ``jaxlagrange run ... --out f.npz | head -1`` closes stdout after one line (and ``> /dev/full`` fails every write
 with ``ENOSPC``). Python ignores SIGPIPE, so the next
@@ -9,6 +9,7 @@ on: its files are written and its exit status is that of the work, not of the re
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 
@@ -141,3 +142,15 @@ def write(path: str, save) -> None:
     except OSError as e:
         raise CLIError(f"cannot write {path!r}: {e.strerror or e}", status=1) from None
     say(f"wrote {path}" + (f" ({note})" if isinstance(note, str) else ""))
+
+
+def strict_json(value):
+    """``value`` with every non-finite float replaced by ``null``: strict JSON has no ``Infinity`` or ``NaN`` (an
+    undetermined parameter's standard error and interval are infinite), and ``fit.json`` must parse anywhere."""
+    if isinstance(value, dict):
+        return {k: strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import inspect
 import json
-import math
 import os
 import time
 import warnings
+from collections import namedtuple
 from typing import Any
 
 import numpy as np
@@ -17,7 +17,7 @@ from .._shooting import grid_indices as _grid_indices
 from .._shooting import window_plan as _windows
 from ._load import Source, build, check_param_name, convert, load_data, resolve_system, signature, split_param
 from ._options import CLIError, ParamAction, distinct_files, output, positive_float, positive_int, progress_options
-from ._output import STDERR, say, shown, warn, write
+from ._output import STDERR, say, shown, strict_json, warn, write
 
 
 def register(sub, common) -> None:
@@ -195,12 +195,46 @@ def _rollout(model, res, traj, dt: float, method: str) -> np.ndarray:
     return np.asarray(run.q)[offsets[0]]
 
 
-def main(args) -> int:
-    import jax
+# what main fits: the system (source, instance at the start, name), the parameters (fitted, their start, fixed, kept),
+# the data (trajectory, metadata, times, coordinates per state), jl.fit's options (lr: Adam's learning rate), and
+# model(p) the system at p
+_Job = namedtuple("_Job", "source base this names start fixed kept traj meta t n_data dt steps lr method model")
 
+
+def main(args) -> int:
+    # the stages: read the system and the data, fit (the warnings and the progress reported as they come), the
+    # table of the fitted values, then --out and --plot
+    distinct_files(args, "--data", "--out", "--plot")
+    job = _job(args)
+    res = _fit(job, args)
+    fitted = {k: np.asarray(v, dtype=float) for k, v in res.params.items()}
+    in_file = dict(job.meta.get("params") or {}) if job.meta.get("system") == job.this else {}
+    _table(job.names, job.start, fitted, res, in_file)
+    say(
+        f"final loss {res.loss:.6g} after {res.steps} optimizer steps; wall time {res.wall_time:.2f} s"
+        " (compilation included)",
+        "as options: "
+        + " ".join(f"--param {k}=" + ",".join(f"{x:.10g}" for x in np.atleast_1d(v)) for k, v in fitted.items()),
+    )
+    if args.out:
+        _write_record(job, args, res, fitted)
+    if args.plot:
+        from .._plot import plot_fit
+
+        q_fit = _rollout(job.model, res, job.traj, job.dt, job.method)
+        q_obs = np.asarray(job.traj.q).reshape(-1, job.t.size, job.n_data)[0]
+        deviation = np.max(np.abs(q_fit - q_obs))
+        say(f"one run of the refitted model from the first state: max |q − q_observed| = {deviation:.3g}")
+        title = f"{job.this}: fit of {', '.join(job.names)} to {os.path.basename(args.data)}"
+        write(args.plot, lambda: plot_fit(job.base, job.traj, q_fit, res, args.plot, title=title))
+    return 0
+
+
+def _job(args) -> _Job:
+    """The system, the data and jl.fit's options read from ``args`` and checked against each other, and one line
+    on what is fitted to what."""
     import jaxlagrange as jl
 
-    distinct_files(args, "--data", "--out", "--plot")
     source = resolve_system(args.system)
     names, start, fixed = _fit_parameters(args, source)
     traj, meta = load_data(args.data)
@@ -224,9 +258,9 @@ def main(args) -> int:
     def model(p):
         return source.factory(**fixed, **p)
 
+    kept = {k: v for k, v in base.params.items() if k not in names}
     t = np.asarray(traj.t)
     B = int(np.prod(np.shape(traj.q)[:-2]))
-    kept = {k: v for k, v in base.params.items() if k not in names}
     say(
         f"{this}: fitting {', '.join(names)} to {t.size} observed states"
         + (f" × {B} trajectories" if B > 1 else "")
@@ -236,9 +270,18 @@ def main(args) -> int:
     )
     if kept:
         say("fixed: " + " ".join(f"{k}={shown(v)}" for k, v in kept.items()))
+    return _Job(source, base, this, names, start, fixed, kept, traj, meta, t, n_data, dt, steps, learning_rate, method,
+                model)  # fmt: skip
+
+
+def _fit(job: _Job, args):
+    """``jl.fit`` on the job, warnings (and each step, with ``--progress``) printed as they come."""
+    import jax
+
+    import jaxlagrange as jl
 
     tic = time.perf_counter()
-    width = len(str(steps))
+    width = len(str(job.steps))
 
     def report_warnings():  # the warnings recorded so far by the catch_warnings block below
         while caught:
@@ -248,7 +291,7 @@ def main(args) -> int:
         report_warnings()
         values = "  ".join(f"{k}={shown(np.asarray(v))}" for k, v in params.items())
         elapsed = time.perf_counter() - tic
-        print(f"fit: step {step:>{width}}/{steps}  loss {loss:.6g}  {values}  ({elapsed:.1f} s)", file=STDERR)
+        print(f"fit: step {step:>{width}}/{job.steps}  loss {loss:.6g}  {values}  ({elapsed:.1f} s)", file=STDERR)
 
     untraceable = (
         jax.errors.ConcretizationTypeError,
@@ -259,71 +302,47 @@ def main(args) -> int:
         warnings.simplefilter("always", UserWarning)
         try:
             res = jl.fit(
-                model, start, traj, dt=dt, optimizer=None if args.optimizer == "auto" else args.optimizer, steps=steps,
-                method=method, window=args.window, positive=args.positive, learning_rate=learning_rate,
-                callback=callback if args.progress else None,
+                job.model, job.start, job.traj, dt=job.dt, optimizer=None if args.optimizer == "auto" else
+                args.optimizer, steps=job.steps, method=job.method, window=args.window, positive=args.positive,
+                learning_rate=job.lr, callback=callback if args.progress else None,
             )  # fmt: skip
         except (ValueError, *untraceable) as e:
             if not (isinstance(e, untraceable) or isinstance(e.__cause__, untraceable)):
                 raise
             raise CLIError(
-                f"cannot fit the parameters of {source.name}: its factory looks at their values (an 'if' or a"
+                f"cannot fit the parameters of {job.source.name}: its factory looks at their values (an 'if' or a"
                 " float() on a parameter), which jl.fit cannot trace; check values only when they are concrete"
             ) from None
         report_warnings()
-
-    fitted = {k: np.asarray(v, dtype=float) for k, v in res.params.items()}
-    _table(names, start, fitted, res, dict(meta.get("params") or {}) if meta.get("system") == this else {})
-    say(
-        f"final loss {res.loss:.6g} after {res.steps} optimizer steps; wall time {res.wall_time:.2f} s"
-        " (compilation included)",
-        "as options: "
-        + " ".join(f"--param {k}=" + ",".join(f"{x:.10g}" for x in np.atleast_1d(v)) for k, v in fitted.items()),
-    )
-    if args.out:
-        from .._io import _jsonable, atomic_write
-
-        record = {
-            "format": 1, "system": this, "source": source.spec, "data": args.data,
-            "fitted": {k: v.tolist() for k, v in fitted.items()},
-            "start": {k: np.asarray(v).tolist() for k, v in start.items()},
-            "fixed": _jsonable("fixed", {k: (list(v) if isinstance(v, tuple) else v) for k, v in kept.items()}),
-            "loss": res.loss, "steps": res.steps, "wall_time": res.wall_time,
-            "grad_norm": {k: np.asarray(v).tolist() for k, v in res.grad_norm.items()},
-            "losses": np.asarray(res.losses, dtype=float).tolist(),
-            "dt": dt, "method": method, "window": args.window, "positive": bool(args.positive),
-            "optimizer": res.optimizer, **({"learning_rate": learning_rate} if args.optimizer == "adam" else {}),
-            "stderr": {k: np.asarray(v).tolist() for k, v in res.stderr.items()},
-            "covariance": np.asarray(res.covariance).tolist(), "unidentified": list(res.unidentified),
-            "interval95": {k: [np.asarray(b).tolist() for b in v] for k, v in res.interval(0.95).items()},
-            "identifiability": {k: np.asarray(v).tolist() for k, v in res.identifiability.items()},
-            "converged": bool(res.converged), "convergence": res.convergence._asdict(), "dof": res.dof,
-            "version": jl.__version__,
-        }  # fmt: skip
-        text = json.dumps(_strict(record), indent=2, allow_nan=False) + "\n"
-        write(args.out, lambda: atomic_write(args.out, lambda f: f.write(text.encode())))
-    if args.plot:
-        from .._plot import plot_fit
-
-        q_fit = _rollout(model, res, traj, dt, method)
-        q_obs = np.asarray(traj.q).reshape(-1, t.size, n_data)[0]
-        deviation = np.max(np.abs(q_fit - q_obs))
-        say(f"one run of the refitted model from the first state: max |q − q_observed| = {deviation:.3g}")
-        title = f"{this}: fit of {', '.join(names)} to {os.path.basename(args.data)}"
-        write(args.plot, lambda: plot_fit(base, traj, q_fit, res, args.plot, title=title))
-    return 0
+    return res
 
 
-def _strict(value):
-    """``value`` with every non-finite float replaced by ``null``: strict JSON has no ``Infinity`` or ``NaN`` (an
-    undetermined parameter's standard error and interval are infinite), and ``fit.json`` must parse anywhere."""
-    if isinstance(value, dict):
-        return {k: _strict(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_strict(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
+def _write_record(job: _Job, args, res, fitted: dict) -> None:
+    """``--out``: the fit as strict JSON (fitted values, uncertainty, identifiability, convergence, options)."""
+    import jaxlagrange as jl
+
+    from .._io import _jsonable, atomic_write
+
+    kept = job.kept
+    record = {
+        "format": 1, "system": job.this, "source": job.source.spec, "data": args.data,
+        "fitted": {k: v.tolist() for k, v in fitted.items()},
+        "start": {k: np.asarray(v).tolist() for k, v in job.start.items()},
+        "fixed": _jsonable("fixed", {k: (list(v) if isinstance(v, tuple) else v) for k, v in kept.items()}),
+        "loss": res.loss, "steps": res.steps, "wall_time": res.wall_time,
+        "grad_norm": {k: np.asarray(v).tolist() for k, v in res.grad_norm.items()},
+        "losses": np.asarray(res.losses, dtype=float).tolist(),
+        "dt": job.dt, "method": job.method, "window": args.window, "positive": bool(args.positive),
+        "optimizer": res.optimizer, **({"learning_rate": job.lr} if args.optimizer == "adam" else {}),
+        "stderr": {k: np.asarray(v).tolist() for k, v in res.stderr.items()},
+        "covariance": np.asarray(res.covariance).tolist(), "unidentified": list(res.unidentified),
+        "interval95": {k: [np.asarray(b).tolist() for b in v] for k, v in res.interval(0.95).items()},
+        "identifiability": {k: np.asarray(v).tolist() for k, v in res.identifiability.items()},
+        "converged": bool(res.converged), "convergence": res.convergence._asdict(), "dof": res.dof,
+        "version": jl.__version__,
+    }  # fmt: skip
+    text = json.dumps(strict_json(record), indent=2, allow_nan=False) + "\n"
+    write(args.out, lambda: atomic_write(args.out, lambda f: f.write(text.encode())))
 
 
 def _table(names, start, fitted, res, in_file: dict) -> None:
