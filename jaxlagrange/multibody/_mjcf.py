@@ -277,6 +277,9 @@ def from_mjcf(source, *, ignore_actuators: bool = False, lock=None) -> Robot:
     friction or armature (others only transmit actuators), active equality constraints (inactive ones are read as
     absent), flex bodies, plugins, fluid forces and ``gravcomp``.
     """
+    # the stages: compile the model and refuse what cannot be read, name the bodies and joints, the links and
+    # joints of the tree (entered in MuJoCo's qpos order) with the joints' passive terms, qpos0 and gravity, the
+    # locked joints, and assemble
     ignore_actuators = check_flag(ignore_actuators, "from_mjcf: ignore_actuators")
     mujoco = _import_mujoco()
     m, where = _compile(mujoco, source)
@@ -284,18 +287,54 @@ def from_mjcf(source, *, ignore_actuators: bool = False, lock=None) -> Robot:
     bnames = _names(m, "body", m.nbody, link_names)
     jnames = _names(m, "joint", m.njnt, joint_names)
     _refuse_unsupported(mujoco, m, where, jnames)
-    actuator_armature, actuator_damping = _actuators(mujoco, m, where, jnames, ignore_actuators)
+    actuators = _actuators(mujoco, m, where, jnames, ignore_actuators)
+    links, joints, terms, expected = _links_and_joints(mujoco, m, bnames, jnames, link_names, joint_names, actuators)
+    q0 = np.asarray(m.qpos0, dtype=float).copy()
+    for j in range(m.njnt):
+        if int(m.jnt_type[j]) == mujoco.mjtJoint.mjJNT_FREE:
+            k = int(m.jnt_qposadr[j])
+            q0[k + 3 : k + 7] = np.roll(q0[k + 3 : k + 7], -1)  # (w, x, y, z) -> (x, y, z, w)
+    gravity = (0.0, 0.0, 0.0) if _disabled(mujoco, m, "mjDSBL_GRAVITY") else tuple(float(g) for g in m.opt.gravity)
+    if lock is not None:
+        # a locked hinge or slide leaves the coordinates, with its rotor and spring (no motion: no energy change)
+        if not isinstance(lock, Mapping) or any(not isinstance(k, str) or k not in expected for k in lock):
+            raise ValueError(f"from_mjcf {where}: lock must be {{joint name: qpos value}} naming hinge or slide "
+                             f"joints; the coordinates are {_short(expected)}")  # fmt: skip
+        keep = [k for k, c in enumerate(expected) if c not in lock]
+        expected = [expected[k] for k in keep]
+        terms = tuple([x[k] for k in keep] for x in terms)
+        q0 = q0[keep]
+    try:
+        name = m.names.split(b"\0", 1)[0].decode() or "mjcf"  # the model's name comes first in MuJoCo's names
+        robot = assemble(links, joints, gravity=gravity, name=name, q0=q0, lock=lock)
+    except ValueError as e:
+        raise ValueError(f"from_mjcf {where}: {e}") from None
+    if robot.coords != tuple(expected):  # the naming above keeps assemble's depth-first order MuJoCo's
+        raise RuntimeError(f"from_mjcf: coordinate order {robot.coords} differs from MuJoCo's {tuple(expected)}")
+    armature, stiffness, _ = terms
+    if any(armature) or any(stiffness):
+        dtype = jnp.result_type(float)
+        terms = JointTerms(*(jnp.asarray(x, dtype=dtype) for x in terms))
+        robot = dataclasses.replace(robot, lagrangian=dataclasses.replace(robot.lagrangian, extra=terms))
+    return robot
 
-    def chain(b: int) -> list[int]:
-        return list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] else []
 
-    # assemble visits a link's children in the order of their joints' names; MuJoCo's qpos follows the body ids
-    # (depth first). Where a body's children would sort otherwise, the first few of them (as few as will do) enter
-    # through a fixed joint named "#<id> <body>" (ids zero-padded): those names sort as the ids, and before the
-    # others' names.
+def _chain(m, b: int) -> list[int]:
+    """The ids of body ``b``'s joints, in order."""
+    return list(range(m.body_jntadr[b], m.body_jntadr[b] + m.body_jntnum[b])) if m.body_jntnum[b] else []
+
+
+def _entry_order(m, bnames: list[str], jnames: list[str]) -> tuple[dict, set]:
+    """``(key, entered)``: the name ``key[b]`` of the fixed joint through which body ``b`` enters its parent, and
+    the bodies that enter that way although they have joints of their own.
+
+    assemble visits a link's children in the order of their joints' names; MuJoCo's qpos follows the body ids
+    (depth first). Where a body's children would sort otherwise, the first few of them (as few as will do) enter
+    through a fixed joint named "#<id> <body>" (ids zero-padded): those names sort as the ids, and before the
+    others' names."""
     width = len(str(m.nbody))
     key = {b: f"#{b:0{width}d} {bnames[b]}" for b in range(1, m.nbody)}
-    first = {b: jnames[chain(b)[0]] if chain(b) else key[b] for b in range(1, m.nbody)}
+    first = {b: jnames[_chain(m, b)[0]] if _chain(m, b) else key[b] for b in range(1, m.nbody)}
     entered = set()
     for parent in range(m.nbody):
         kids = [b for b in range(1, m.nbody) if m.body_parentid[b] == parent]
@@ -304,13 +343,21 @@ def from_mjcf(source, *, ignore_actuators: bool = False, lock=None) -> Robot:
             if names == sorted(names):
                 entered.update(kids[:p])
                 break
+    return key, entered
 
+
+def _links_and_joints(mujoco, m, bnames, jnames, link_names: set, joint_names: set, actuators):
+    """``(links, joints, (armature, stiffness, springref), expected)``: the tree's links and joints in the frames
+    of the module's docstring, the joints' passive terms ``a``, ``κ``, ``q^s`` per coordinate (an actuator's
+    reflected armature and damping included), and the coordinates' names in MuJoCo's qpos order."""
+    actuator_armature, actuator_damping = actuators
+    key, entered = _entry_order(m, bnames, jnames)
     spring_on = not _disabled(mujoco, m, "mjDSBL_SPRING", "mjDSBL_PASSIVE")  # PASSIVE: MuJoCo before 3.2
     damper_on = not _disabled(mujoco, m, "mjDSBL_DAMPER", "mjDSBL_PASSIVE")
     links, joints = [Link(bnames[0])], []
     armature, stiffness, springref, expected = [], [], [], []
     for b in range(1, m.nbody):
-        parent, ids = bnames[m.body_parentid[b]], chain(b)
+        parent, ids = bnames[m.body_parentid[b]], _chain(m, b)
         free = bool(ids) and int(m.jnt_type[ids[0]]) == mujoco.mjtJoint.mjJNT_FREE
         # the body frame before its joints, in its parent's frame; MuJoCo places a free body by qpos alone
         # (body_pos and body_quat only give qpos0), and only a top-level body has one
@@ -364,34 +411,7 @@ def from_mjcf(source, *, ignore_actuators: bool = False, lock=None) -> Robot:
         Ri = _quat_matrix(mujoco, m.body_iquat[b])
         links[-1] = Link(bnames[b], float(m.body_mass[b]), tuple(map(float, m.body_ipos[b])),
                          Ri @ np.diag(m.body_inertia[b]) @ Ri.T)  # fmt: skip
-
-    q0 = np.asarray(m.qpos0, dtype=float).copy()
-    for j in range(m.njnt):
-        if int(m.jnt_type[j]) == mujoco.mjtJoint.mjJNT_FREE:
-            k = int(m.jnt_qposadr[j])
-            q0[k + 3 : k + 7] = np.roll(q0[k + 3 : k + 7], -1)  # (w, x, y, z) -> (x, y, z, w)
-    gravity = (0.0, 0.0, 0.0) if _disabled(mujoco, m, "mjDSBL_GRAVITY") else tuple(float(g) for g in m.opt.gravity)
-    if lock is not None:
-        # a locked hinge or slide leaves the coordinates, with its rotor and spring (no motion: no energy change)
-        if not isinstance(lock, Mapping) or any(not isinstance(k, str) or k not in expected for k in lock):
-            raise ValueError(f"from_mjcf {where}: lock must be {{joint name: qpos value}} naming hinge or slide "
-                             f"joints; the coordinates are {_short(expected)}")  # fmt: skip
-        keep = [k for k, c in enumerate(expected) if c not in lock]
-        expected = [expected[k] for k in keep]
-        armature, stiffness, springref = ([x[k] for k in keep] for x in (armature, stiffness, springref))
-        q0 = q0[keep]
-    try:
-        name = m.names.split(b"\0", 1)[0].decode() or "mjcf"  # the model's name comes first in MuJoCo's names
-        robot = assemble(links, joints, gravity=gravity, name=name, q0=q0, lock=lock)
-    except ValueError as e:
-        raise ValueError(f"from_mjcf {where}: {e}") from None
-    if robot.coords != tuple(expected):  # the naming above keeps assemble's depth-first order MuJoCo's
-        raise RuntimeError(f"from_mjcf: coordinate order {robot.coords} differs from MuJoCo's {tuple(expected)}")
-    if any(armature) or any(stiffness):
-        dtype = jnp.result_type(float)
-        terms = JointTerms(*(jnp.asarray(x, dtype=dtype) for x in (armature, stiffness, springref)))
-        robot = dataclasses.replace(robot, lagrangian=dataclasses.replace(robot.lagrangian, extra=terms))
-    return robot
+    return links, joints, (armature, stiffness, springref), expected
 
 
 def _segments(robot: Robot) -> list[tuple[int, int, int, bool]]:
