@@ -253,9 +253,10 @@ def _step(problem: Problem, integrator, events, t0, dt, U, hold: int | None) -> 
 
 
 def _advance(integrator, prob: Problem, s, t, dt, u):
-    """The integrator's step of the batch ``s`` from ``t``, and whether each element's step can be trusted (it
-    converged and came out finite). With controls, the step's input ``u`` (``(k,)`` shared, ``(B, k)`` one row per
-    element) is bound into the problem for the whole step (``with_input``)."""
+    """The integrator's step of the batch ``s`` from ``t`` along ``d/dt ∂L/∂q̇ − ∂L/∂q = Q(q, q̇, t)`` (with the
+    constraints' forces), and whether each element's step can be trusted (it converged and came out finite).
+    With controls, ``Q(q, q̇, t, u)`` at the step's input ``u`` (``(k,)`` shared, ``(B, k)`` one row per element),
+    bound into the problem for the whole step (``with_input``)."""
     if u is None:
         s, ok = jax.vmap(lambda x: integrator.step(prob, x, t, dt))(s)
     elif u.ndim == 1:
