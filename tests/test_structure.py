@@ -3,6 +3,7 @@ holds no numerics (no CLI module over ~400 lines, none that imports jax's numeri
 stages (none over 80 lines of code, ``simulate``'s body at most 60)."""
 
 import ast
+import functools
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -107,27 +108,30 @@ def _code_lines(node, lines: list[str]) -> int:
     )
 
 
-def _function_lengths():
+@functools.cache  # parsed once for the two tests below
+def _function_lengths() -> dict[str, int]:
+    """``{"path:line name": lines of code}`` for every function of the package."""
+    out = {}
     for path in sorted(PKG.rglob("*.py")):
         text = path.read_text()
         lines = text.splitlines()
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                yield f"{path.relative_to(ROOT)}:{node.lineno} {node.name}", _code_lines(node, lines)
+                out[f"{path.relative_to(ROOT)}:{node.lineno} {node.name}"] = _code_lines(node, lines)
+    return out
 
 
 def test_no_function_over_80_lines():
     # a function reads as stages of a screen each (issue 31): none longer than 80 lines of code, docstring aside
-    long = sorted((n, where) for where, n in _function_lengths() if n > 80)
+    long = sorted((n, where) for where, n in _function_lengths().items() if n > 80)
     assert not long, "functions over 80 lines of code: " + ", ".join(f"{where} ({n})" for n, where in long)
 
 
 def test_simulate_reads_as_stages():
     # simulate's body is the list of its stages (check, route, step, loop, Trajectory): at most 60 lines
-    lengths = dict(_function_lengths())
     (n,) = [
         n
-        for where, n in lengths.items()
+        for where, n in _function_lengths().items()
         if where.startswith("jaxlagrange/_simulate.py:") and where.endswith(" simulate")
     ]
     assert n <= 60, f"simulate's body has {n} lines of code, docstring aside"
