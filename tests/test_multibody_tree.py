@@ -73,14 +73,20 @@ def test_loops_give_the_euler_lagrange_terms_of_the_lagrangian(trees):
 
 
 def test_articulated_body_algorithm_solves_the_euler_lagrange_equations(trees):
-    # ABA's q̈ (no mass matrix formed) solves M q̈ = f + τ with M, f from autodiff of L, on the random tree.
-    robot = trees["random"]
-    tree, model, theta = robot.tree, robot.model, _theta(robot)
+    # ABA's q̈ (no mass matrix formed) solves M q̈ = f + τ with M, f of CRBA and RNEA (checked against autodiff of
+    # L above), on the random trees: fixed base, and free base (its 7×7 block solved between the scans, the
+    # quaternion off the unit sphere).
     rng = np.random.default_rng(13)
-    q, v, tau = (jnp.asarray(rng.normal(size=robot.n)) for _ in range(3))
-    M, f = _tree.euler_lagrange_terms(tree, theta, model.gravity, q, v)
-    a = jax.jit(lambda q, v, u: _tree.forward_dynamics(tree, theta, model.gravity, q, v, u))(q, v, tau)
-    np.testing.assert_allclose(M @ a, f + tau, rtol=0, atol=1e-12 * np.abs(f + tau).max())
+    for name, robot in trees.items():
+        tree, model, theta = robot.tree, robot.model, _theta(robot)
+        q, v, tau = (jnp.asarray(rng.normal(size=robot.n)) for _ in range(3))
+        M, f = _tree.euler_lagrange_terms(tree, theta, model.gravity, q, v)
+        a = jax.jit(lambda q, v, u, tree=tree, theta=theta, g=model.gravity: _tree.forward_dynamics(
+            tree, theta, g, q, v, u))(q, v, tau)  # fmt: skip
+        # a free base's M is conditioned 4e4–6e4 here (its quaternion block, off the unit sphere): ABA's residual
+        # is 1e-13–8e-12 of f + τ there (a direct solve of M's: 1e-14–1e-13), 1e-14 on the fixed base
+        tol = 1e-12 if "free" not in tree.kinds else 1e-10
+        np.testing.assert_allclose(M @ a, f + tau, rtol=0, atol=tol * np.abs(f + tau).max(), err_msg=name)
 
 
 def test_the_compiled_program_does_not_grow_with_the_number_of_links():

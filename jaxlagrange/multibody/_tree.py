@@ -6,8 +6,8 @@ the number of links.
 algorithms written over arrays stacked along a link axis (Featherstone's, with every spatial quantity in world
 axes about the world origin, as MJX does):
 
-- forward kinematics is one ``lax.scan`` over the links in depth-first order (a parent comes before its child):
-  ``R_i = R_p R_o Rot(a, q_k)``, ``p_i = p_p + R_p p_o (+ R_p R_o a q_k`` for a length``)``;
+- forward kinematics is a ``lax.scan`` along the tree's chains (a few groups of chains scanned side by side; one
+  scan for a serial chain): ``R_i = R_p R_o Rot(a, q_k)``, ``p_i = p_p + R_p p_o (+ R_p R_o a q_k`` for a length``)``;
 - each coordinate ``c`` of joint ``ℓ(c)`` has a motion subspace ``S_c`` (linear; angular), so the link velocities
   are ``V_i = Σ_{ℓ(c) ⪯ i} S_c q̇_c`` (``⪯``: ancestor or self), a product with the static ancestry mask ``A``
   (``A[i, c] = 1`` when ``ℓ(c) ⪯ i``);
@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._linalg import spd_solve
 from ._spatial import matvec, sadd, smul, ssum, vadd, vcross, vdot, vscale
 
 __all__ = ["Layout", "layout", "supported", "euler_lagrange_terms", "inverse_dynamics"]
@@ -78,6 +79,7 @@ class Layout:
     free_link: int
     free_start: int
     n: int
+    segments: tuple = ()  # ``_segments``: the chains of the tree, grouped
 
 
 def supported(tree) -> bool:
@@ -143,8 +145,38 @@ def layout(tree) -> Layout:
         related=anc_links[link_of][:, link_of].T.astype(float), link_of_body=link_of_body,
         Rb=np.stack([place_R[b] for b in bodies]).reshape(-1, 3, 3),
         pb=np.stack([place_p[b] for b in bodies]).reshape(-1, 3),
-        free_link=free_link, free_start=free_start, n=n,
+        free_link=free_link, free_start=free_start, n=n, segments=_segments(parents),
     )  # fmt: skip
+
+
+def _segments(parents: np.ndarray) -> tuple:
+    """The loop links (root excluded) cut into chains, grouped: a link starts a chain when its parent is the root or
+    has more than one child, else it continues its parent's; a chain's group is one more than its start's parent's
+    chain's (0 from the root). Per group ``(tops, slots)``: the ``(K,)`` parents of its ``K`` chains' first links and
+    the ``(L, K)`` links of the chains step by step (``-1`` past a chain's end, ``L`` the longest). A serial chain is
+    one group of one chain, a humanoid a few groups (the Talos: 5, of 1 to 8 chains): the kinematics scan over the
+    steps of a group carries one frame per chain, not one per link."""
+    N = len(parents)
+    children = np.bincount(parents[1:], minlength=N)
+    chain, group, members = np.full(N, -1), [], []  # chain of each link; group and links of each chain
+    for i in range(1, N):
+        par = parents[i]
+        if par == 0 or children[par] > 1:
+            chain[i] = len(members)
+            group.append(0 if par == 0 else group[chain[par]] + 1)
+            members.append([i])
+        else:
+            chain[i] = chain[par]
+            members[chain[i]].append(i)
+    out = []
+    for g in range(max(group, default=-1) + 1):
+        chains = [c for c in range(len(members)) if group[c] == g]
+        L = max(len(members[c]) for c in chains)
+        slots = np.full((L, len(chains)), -1, dtype=np.int32)
+        for k, c in enumerate(chains):
+            slots[: len(members[c]), k] = members[c]
+        out.append((np.asarray([parents[members[c][0]] for c in chains], dtype=np.int32), slots))
+    return tuple(out)
 
 
 # Every per-link quantity is carried by components: a 3-vector as a tuple of three arrays over the links (or the
@@ -201,10 +233,9 @@ def _quaternion(quat):
     return R, E
 
 
-def _kinematics(lay: Layout, q):
-    """Every loop link's ``(R_i, p_i)`` in the world, as rows of entries and entries over the links: the joints'
-    own transforms ``R_o Rot(a, q)``, ``p_o + R_o a q`` for all links at once, then one scan over the links that
-    composes each with its parent's (``R_i = R_p R_j``, ``p_i = p_p + R_p p_j``)."""
+def _joint_transforms(lay: Layout, q):
+    """Each loop link's joint transform from its parent's frame, ``R_o Rot(a, q)`` and ``p_o + R_o a q`` (the free
+    joint's ``R_o R(quat)``, ``p_o + R_o r``), as ``(N, 12)`` rows: ``R`` row by row, then ``p``."""
     dtype = q.dtype
     N = len(lay.parents)
     qk = q[lay.coord]
@@ -221,18 +252,46 @@ def _kinematics(lay: Layout, q):
         pb = jnp.asarray(lay.po[b], dtype) + jnp.asarray(lay.Ro[b], dtype) @ q[k : k + 3]  # p_b = p_o + R_o r
         rows = [x.at[b].set(v) for x, v in zip(rows, [*Rb.reshape(9), *pb])]
     joint = jnp.stack([jnp.broadcast_to(jnp.asarray(x, dtype), (N,)) for x in rows], axis=1)  # (N, 12)
+    return joint
 
-    def step(C, x):
-        i, parent, own = x
-        Rp, pp = _frame(_row(C, parent))
+
+def _kinematics(lay: Layout, q):
+    """Every loop link's ``(R_i, p_i)`` in the world, as rows of entries and entries over the links: the joints'
+    own transforms (``_joint_transforms``) for all links at once, then composed with their parents' frames,
+    ``R_i = R_p R_j``, ``p_i = p_p + R_p p_j``, by chains: per group of chains (``_segments``) one scan over their
+    steps whose carry is the ``(K, 12)`` frames of its ``K`` chains' current links; a chain's first frame is its
+    parent's (an earlier group's), and every link's frame is read from the scans' outputs at the end.
+
+    Why chains: one scan over the links whose carry held every link's frame (``(B, N, 12)`` under ``vmap``, read and
+    written by row) ran 1.1–1.6× slower and compiled 1.2–2.6× longer (batch 4096, one device, side by side at load
+    6.3: UR5 4.6 against 2.7 µs per state, compile 11.0 against 6.1 s; Solo 12 10.3 against 7.4 µs, 14.4 against
+    5.5 s; Talos 60 against 54 µs; chain of 64 84 against 71 µs, 10.5 against 6.2 s). A tuple of twelve ``(K,)``
+    carries instead of one ``(K, 12)`` ran 1.4–3× slower again (Talos 129, chain of 64 239 µs)."""
+    dtype = q.dtype
+    joint = _joint_transforms(lay, q)
+    eye = jnp.asarray([1.0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], dtype)
+    J = jnp.concatenate([joint, eye[None]])  # a padded step (slot −1) composes with the identity
+    N = len(lay.parents)
+    outs, where, size = [eye[None]], np.zeros(N, dtype=np.int32), 1  # where[i]: link i's row in the outputs
+
+    def step(C, own):
+        Rp, pp = _frame(C)
         Rl, pl = _frame(own)
         R = _mmul(Rp, Rl)
         p = vadd(pp, matvec(Rp, pl))
-        return _set_row(C, i, jnp.stack([*(x for row in R for x in row), *p])), None
+        C = jnp.stack([*(x for row in R for x in row), *p], -1)
+        return C, C
 
-    C0 = jnp.zeros((N, 12), dtype).at[:, jnp.array([0, 4, 8])].set(1.0)
-    xs = (np.arange(1, N, dtype=np.int32), lay.parents[1:], joint[1:])
-    C, _ = jax.lax.scan(step, C0, xs, unroll=_UNROLL)
+    for tops, slots in lay.segments:
+        F = jnp.concatenate(outs) if len(outs) > 1 else outs[0]
+        C0 = F[where[tops]]
+        _, ys = jax.lax.scan(step, C0, J[slots], unroll=_UNROLL)
+        L, K = slots.shape
+        outs.append(ys.reshape(L * K, 12))
+        live = slots >= 0
+        where[slots[live]] = size + np.flatnonzero(live.reshape(-1))
+        size += L * K
+    C = jnp.concatenate(outs)[where]
     return tuple(tuple(C[:, 3 * r + c] for c in range(3)) for r in range(3)), tuple(C[:, 9 + c] for c in range(3))
 
 
@@ -243,7 +302,8 @@ _UNROLL = 8
 
 def _frame(row) -> tuple:
     """A frame ``(R, p)`` as rows of entries and entries, from its 12 stacked entries (``R`` row by row, then ``p``)."""
-    return tuple(tuple(row[3 * r + c] for c in range(3)) for r in range(3)), tuple(row[9 + c] for c in range(3))
+    R = tuple(tuple(row[..., 3 * r + c] for c in range(3)) for r in range(3))
+    return R, tuple(row[..., 9 + c] for c in range(3))
 
 
 # Rows of a scan's carry are read and written by ``dynamic_slice`` and ``dynamic_update_slice`` on the leading (link)
@@ -458,8 +518,8 @@ def _spatial_inertia(m, h, I):
 
 
 def forward_dynamics_supported(tree) -> bool:
-    """Whether ``forward_dynamics`` covers the tree: no free joint (one coordinate per loop link)."""
-    return supported(tree) and layout(tree).free_link < 0
+    """Whether ``forward_dynamics`` covers the tree: every tree the loops cover, a free base included."""
+    return supported(tree)
 
 
 def forward_dynamics(tree, theta, gravity, q, qdot, tau):
@@ -467,16 +527,21 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
     in world axes the articulated inertias of a subtree add without transforms, so one reverse scan over the links
     gives each joint's ``U = I^A S``, ``D = S·U``, ``u = τ − S·p^A`` and hands its parent ``I^a = I^A − U Uᵀ/D``,
     ``p^a = p^A + I^a c + U u/D`` (``c = V × S q̇``, the joint's bias acceleration), and one forward scan gives
-    ``q̈ = (u − U·a_p')/D`` with ``a_p' = a_p + c``, ``a = a_p' + S q̈``, from the root's ``a_0 = (−g; 0)``."""
+    ``q̈ = (u − U·a_p')/D`` with ``a_p' = a_p + c``, ``a = a_p' + S q̈``, from the root's ``a_0 = (−g; 0)``.
+
+    A free base (its parent the fixed root) is the one joint of seven columns ``S_b (6×7)``: the scans skip it,
+    and between them its own ``7×7`` system is solved, ``(S_bᵀ I^A_b S_b + k quat quatᵀ) q̈_b = τ_b − k |quaṫ|² quat
+    − S_bᵀ (p^A_b + I^A_b (a_0 + c_b))`` (``c_b`` its ``Ṡ q̇``, the regularizing term's share as in
+    ``euler_lagrange_terms``), which gives ``a_b = a_0 + c_b + S_b q̈_b`` to the forward scan."""
     lay = layout(tree)
     q, qdot, tau = jnp.asarray(q), jnp.asarray(qdot), jnp.asarray(tau)
     dtype = q.dtype
     R, p = _kinematics(lay, q)
-    S, _ = _subspaces(lay, R, p, q)
+    S, E = _subspaces(lay, R, p, q)
     m, h, I = _world_parameters(lay, theta, R, p)
     U, V = _velocities(lay, S, qdot)
-    N = len(lay.parents)
-    k = lay.coord  # the coordinate of each loop link (the root's is masked)
+    N, b = len(lay.parents), lay.free_link
+    k = lay.coord  # the coordinate of each loop link (the root's and the free link's are masked)
     S_l = tuple(x[k] for x in S)
     c = jnp.stack(_cross_motion(V, tuple(x * qdot[k] for x in S_l)), -1)  # c_i = V_i × S_i q̇_i, (N, 6)
     IA = _spatial_inertia(m, jnp.stack(h, -1), jnp.stack([jnp.stack(row, -1) for row in I], -2))
@@ -494,10 +559,24 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
         pa = pAi + Ia @ c_i + Ui * (ui / Di)
         return (_add_row(IA, parent, Ia), _add_row(pA, parent, pa)), (Ui, Di, ui)
 
-    idx = np.arange(N - 1, 0, -1, dtype=np.int32)
+    fwd = np.asarray([i for i in range(1, N) if i != b], dtype=np.int32)  # the one-coordinate joints
+    idx = fwd[::-1]
     xs = (idx, lay.parents[idx], S_l[idx], c[idx], tau_l[idx])
-    _, (Us, Ds, us) = jax.lax.scan(back, (IA, pA), xs)
-    Us, Ds, us = Us[::-1], Ds[::-1], us[::-1]  # links 1 … N−1
+    (IA, pA), (Us, Ds, us) = jax.lax.scan(back, (IA, pA), xs)
+    Us, Ds, us = Us[::-1], Ds[::-1], us[::-1]
+
+    a0 = jnp.zeros((N, 6), dtype).at[0, :3].set(-jnp.asarray(gravity, dtype))
+    if b >= 0:
+        f0 = lay.free_start
+        Sb = jnp.stack([x[f0 : f0 + 7] for x in S])  # (6, 7)
+        ab = a0[0] + _free_bias(lay, R, p, E, q, qdot)  # a_0 + c_b
+        Ub = IA[b] @ Sb
+        quat, rate = q[f0 + 3 : f0 + 7], qdot[f0 + 3 : f0 + 7]
+        reg = _regularizer(lay, theta, tree)
+        Db = (Sb.T @ Ub).at[3:, 3:].add(reg * jnp.outer(quat, quat))
+        ub = (tau[f0 : f0 + 7] - Sb.T @ pA[b]).at[3:].add(-reg * jnp.dot(rate, rate) * quat)
+        qdd_b = spd_solve(Db, ub - Ub.T @ ab)
+        a0 = a0.at[b].set(ab + Sb @ qdd_b)
 
     def forth(acc, x):
         i, parent, s, c_i, Ui, Di, ui = x
@@ -505,10 +584,9 @@ def forward_dynamics(tree, theta, gravity, q, qdot, tau):
         qdd = (ui - Ui @ a) / Di
         return _set_row(acc, i, a + s * qdd), qdd
 
-    a0 = jnp.zeros((N, 6), dtype).at[0, :3].set(-jnp.asarray(gravity, dtype))
-    fwd = np.arange(1, N, dtype=np.int32)
     _, qdd = jax.lax.scan(forth, a0, (fwd, lay.parents[fwd], S_l[fwd], c[fwd], Us, Ds, us))
-    return jnp.zeros_like(q).at[k[1:]].set(qdd)
+    out = jnp.zeros_like(q).at[k[fwd]].set(qdd)
+    return out if b < 0 else out.at[lay.free_start : lay.free_start + 7].set(qdd_b)
 
 
 def regressor(tree, gravity, q, qdot, qddot):
