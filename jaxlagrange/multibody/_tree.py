@@ -266,7 +266,10 @@ def _kinematics(lay: Layout, q):
     written by row) ran 1.1–1.6× slower and compiled 1.2–2.6× longer (batch 4096, one device, side by side at load
     6.3: UR5 4.6 against 2.7 µs per state, compile 11.0 against 6.1 s; Solo 12 10.3 against 7.4 µs, 14.4 against
     5.5 s; Talos 60 against 54 µs; chain of 64 84 against 71 µs, 10.5 against 6.2 s). A tuple of twelve ``(K,)``
-    carries instead of one ``(K, 12)`` ran 1.4–3× slower again (Talos 129, chain of 64 239 µs)."""
+    carries instead of one ``(K, 12)`` ran 1.4–3× slower again (Talos 129, chain of 64 239 µs); laying the outputs
+    out chain by chain and reading the links back by slices instead of one gather gained nothing measurable. In the
+    whole CRBA + solve (load 8–10, so ± 30 %) the UR5 gains (7.5–10.2 against 10.7–15.2 µs), the Talos and the chain
+    are even, and the Solo 12 may lose (67–101 against 54–67 µs, three runs) while compiling 10–35 % faster."""
     dtype = q.dtype
     joint = _joint_transforms(lay, q)
     eye = jnp.asarray([1.0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], dtype)
