@@ -269,7 +269,8 @@ def _kinematics(lay: Layout, q):
     carries instead of one ``(K, 12)`` ran 1.4–3× slower again (Talos 129, chain of 64 239 µs); laying the outputs
     out chain by chain and reading the links back by slices instead of one gather gained nothing measurable. In the
     whole CRBA + solve (load 8–10, so ± 30 %) the UR5 gains (7.5–10.2 against 10.7–15.2 µs), the Talos and the chain
-    are even, and the Solo 12 may lose (67–101 against 54–67 µs, three runs) while compiling 10–35 % faster."""
+    are even, and the Solo 12 is unresolved (35–101 against 54–67 µs in five runs, the new figure bimodal) while
+    compiling 10–35 % faster."""
     dtype = q.dtype
     joint = _joint_transforms(lay, q)
     eye = jnp.asarray([1.0, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0], dtype)
