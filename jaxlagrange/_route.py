@@ -65,8 +65,11 @@ tree's ``M q̈ = f``                constant geometry folded at trace time) whil
                                   ``_UNROLLED_BUDGET``, else ``"loops"`` (``multibody/_tree``: CRBA and RNEA as
                                   scans and masked products over array data, a program that does not grow with the
                                   tree), and for unconstrained ``q̈`` of a tree of ``_ARTICULATED_MIN_N``
-                                  coordinates or more without a free joint, ``"articulated"`` (the articulated-body
-                                  algorithm on the loops, O(N) per state). Measured side by side (batch 4096, one
+                                  coordinates or more, a free base included, ``"articulated"`` (the
+                                  articulated-body algorithm on the loops, O(N) per state; a free base's 7 × 7
+                                  block solved between the scans: the Talos, n = 51, batch 4096, 267 against 606
+                                  µs per state forming and solving M, load 5–7; a single state 1314 against 416–690:
+                                  the batched runs take it). Measured side by side (batch 4096, one
                                   device, load 4–10, so ± a factor 2): the double pendulum (2 × 3) unrolled 0.17
                                   against 3.6 µs per state, compile 1.0 against 5.0 s; the UR5 (6 × 11) unrolled
                                   0.7 against 4–10 µs, but its 200-step ``simulate`` compiled 2 min 11 s unrolled
@@ -113,7 +116,7 @@ _ENTRIES_BUDGET = 400
 # A kinematic tree's Newton–Euler terms are unrolled on scalar entries (``multibody/_recursive``) while
 # coordinates × links stays within this budget, and evaluated by loops over the links (``multibody/_tree``) beyond.
 _UNROLLED_BUDGET = 16
-# Unconstrained motion of a tree with at least this many coordinates (and no free joint) takes the articulated-body
+# Unconstrained motion of a tree with at least this many coordinates (a free base included) takes the articulated-body
 # algorithm (O(N) per state) instead of forming M and solving (O(N³)).
 _ARTICULATED_MIN_N = 32
 # Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.

@@ -351,7 +351,7 @@ class Model:
     def forward_dynamics(self) -> Callable | None:
         """``(q, q̇, t, Q) -> q̈`` solving ``M q̈ = f + Q`` by the articulated-body algorithm (``_tree``, O(N) per
         state, no ``M`` formed), which the engine uses for unconstrained motion when ``_route.tree_backend`` picks
-        it (a large tree without a free joint or an ``extra`` term); else ``None``."""
+        it (a large tree, a free base included, without an ``extra`` term); else ``None``."""
         if self.extra is not None or not _tree.forward_dynamics_supported(self.tree):
             return None
         if _route.tree_backend(self.tree, unrolled=False, loops=True, forward=True) != "articulated":
