@@ -33,6 +33,8 @@ if TYPE_CHECKING:
     from ._dynamics import euler_lagrange_residual as euler_lagrange_residual
     from ._dynamics import mass_matrix as mass_matrix
     from ._dynamics import momenta as momenta
+    from ._events import Event as Event
+    from ._events import EventRecord as EventRecord
     from ._fit import FitResult as FitResult
     from ._fit import default_optimizer as default_optimizer
     from ._fit import fit as fit
@@ -53,13 +55,11 @@ if TYPE_CHECKING:
     from ._motion import accelerations as accelerations
     from ._motion import constraint_forces as constraint_forces
     from ._motion import multipliers as multipliers
+    from ._periodic import PeriodicOrbit as PeriodicOrbit
+    from ._periodic import periodic_orbit as periodic_orbit
     from ._plot import animate as animate
     from ._plot import plot_fit as plot_fit
     from ._plot import plot_trajectory as plot_trajectory
-    from ._events import Event as Event
-    from ._events import EventRecord as EventRecord
-    from ._periodic import PeriodicOrbit as PeriodicOrbit
-    from ._periodic import periodic_orbit as periodic_orbit
     from ._poincare import PoincareSection as PoincareSection
     from ._poincare import poincare_section as poincare_section
     from ._progress import AbstractProgressMeter as AbstractProgressMeter

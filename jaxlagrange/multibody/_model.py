@@ -41,10 +41,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _route
 from .._dynamics import el_terms
 from .._problem import make_problem
 from .._system import System
-from .. import _route
 from . import _recursive, _tree
 from ._spatial import (
     axis_rotation,

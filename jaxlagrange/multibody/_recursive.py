@@ -30,8 +30,6 @@ from ._spatial import (
     constant_vector,
     matvec,
     rmatvec,
-    sadd,
-    smul,
     vadd,
     vcross,
     vdot,
