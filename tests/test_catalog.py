@@ -371,12 +371,14 @@ def test_catalog_covers_the_contract():
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.slow
 def test_matches_sympy_euler_lagrange(comparisons, name):
     # EL accelerations, multipliers (L̃ = L + λC) and mass matrix ∂²L/∂q̇² equal SymPy's to 1e-10 relative.
     e = comparisons[name]
     assert e["acc"] <= RTOL and e["lam"] <= RTOL and e["M"] <= RTOL, e
 
 
+@pytest.mark.slow
 def test_report_worst_relative_error(comparisons, capsys):
     # The worst relative error over all systems and quantities, printed for the record.
     worst = max((v, name, k) for name, e in comparisons.items() for k, v in e.items())
@@ -457,6 +459,7 @@ def test_simulate_runs_with_both_methods(defaults, name):
     np.testing.assert_allclose(var.qdot, rk4.qdot, rtol=0, atol=1e-5 * scale)
 
 
+@pytest.mark.slow
 def test_parameters_are_data_not_structure():
     # A new parameter value reuses the compiled function: the params are pytree leaves, not static structure.
     traces = []

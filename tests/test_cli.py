@@ -60,6 +60,7 @@ def test_list_shows_every_catalog_system_with_its_parameters(capsys):
             assert f" {p.name}=" in lines[name]
 
 
+@pytest.mark.slow
 def test_run_prints_energy_drift_and_writes_metadata(capsys, tmp_path):
     # The printed drift max|E−E0|/|E0| equals the drift of the closed-form double-pendulum energy along the saved run.
     out_file = tmp_path / "dp.npz"
@@ -81,6 +82,7 @@ def test_run_prints_energy_drift_and_writes_metadata(capsys, tmp_path):
     assert f"wrote {out_file}" in out
 
 
+@pytest.mark.slow
 def test_run_batch_projects_onto_the_constraint(capsys, tmp_path):
     # --batch spreads the initial state; for a Cartesian pendulum every element is put back on x² + y² = l² with
     # x ẋ + y ẏ = 0, and the multipliers come back with the trajectory.
@@ -114,6 +116,7 @@ def test_run_batch_projects_onto_the_constraint(capsys, tmp_path):
     assert "batch of 5" in out and meta["batch"] == 5 and meta["spread"] == 0.05
 
 
+@pytest.mark.slow
 def test_cyclic_momentum_of_a_charged_particle(capsys):
     # Uniform B ẑ in the symmetric gauge: only z is cyclic, so only p_z = m ż = 0.3 is reported, and the magnetic
     # force does no work, so energy is conserved.
@@ -124,6 +127,7 @@ def test_cyclic_momentum_of_a_charged_particle(capsys):
     assert _number(r"max \|E−E0\|/\|E0\| = ([0-9.e+-]+)", out) < 1e-12
 
 
+@pytest.mark.slow
 def test_time_dependent_lagrangian_reports_no_energy_law(capsys):
     # L = ½ m ẋ² − ½ k x² + F x cos(w t) depends on t explicitly: h is not conserved, and x is not cyclic.
     rc, out, err = cli(capsys, "run", f"{USER}:driven_oscillator", "--steps", 50, "--method", "variational")
@@ -218,6 +222,7 @@ def test_help_exits_zero(capsys):
     assert rc == 0 and "--batch" in out and "--animate" in out
 
 
+@pytest.mark.slow
 def test_user_can_project_a_given_state(capsys):
     # --project moves a hand-given (x, y) = (1, 1) onto the circle of radius l = 1.
     rc, out, err = cli(capsys, "run", f"{USER}:cartesian_pendulum", "--q0", "1,1", "--project", "--steps", 10)
@@ -329,6 +334,7 @@ def test_python_dash_m_runs_a_user_file(tmp_path):
     assert traj.q.shape == (11, 2) and meta["system"] == "user_cartesian_pendulum"
 
 
+@pytest.mark.slow
 def test_console_script_bad_argument_has_no_traceback(tmp_path):
     script = Path(sys.executable).with_name("jaxlagrange")
     if not script.exists():
@@ -596,6 +602,7 @@ def test_errors_in_user_files_are_one_line_and_status_2(capsys, tmp_path, name):
     assert message in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_list_never_imports_a_systems_py_in_the_working_folder(tmp_path):
     # A folder that holds its own systems.py (which would leave a marker, then fail): list shows the catalog.
     marker = tmp_path / "imported"

@@ -54,6 +54,7 @@ U50 = np.random.default_rng(0).uniform(-1.0, 1.0, (K, 2))
 
 
 @pytest.mark.parametrize("method", ["rk4", "variational"])
+@pytest.mark.slow
 def test_held_input_converges_at_the_integrators_order(method):
     # 50 torque knots, each held over 2 and then 4 steps: the error against the restarted reference, at every knot
     # time, falls as dt⁴ for RK4 and dt² for the midpoint variational step (its forcing at the step's midpoint)
@@ -120,6 +121,7 @@ def _padded(q, v, t):
     return double_pendulum(q, v, t) + 0.0 * x
 
 
+@pytest.mark.slow
 def test_array_route_and_exact_layout_agree_with_the_fast_loop():
     kw = dict(dt=0.025, steps=100, forces=torque, controls=U50)
     fast = jl.simulate(double_pendulum, Q0, V0, **kw)  # scalar entries, struct-of-arrays loop
@@ -150,6 +152,7 @@ def test_constrained_controlled_run_and_its_multipliers():
     np.testing.assert_allclose(tr.multipliers[1], lam, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_sweep_over_control_sequences():
     # one control sequence per parameter value, swept together; the same as one simulate each
     model = lambda g: jl.System(lambda q, v, t: double_pendulum(q, v, t, g=g), forces=torque)  # noqa: E731
@@ -210,6 +213,7 @@ def test_save_from_keeps_the_tail_of_the_full_run():
     np.testing.assert_allclose(sw.q[0], tail.q, rtol=0, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_save_from_gradient_and_errors():
     def loss(a, **kw):
         tr = jl.simulate(double_pendulum, Q0 * a, V0, dt=0.05, steps=40, fast_math=False, **kw)

@@ -92,6 +92,7 @@ def negative(q, v, t):
 
 
 @pytest.mark.parametrize("L, kind", [(indefinite, "indefinite"), (negative, "negative definite")])
+@pytest.mark.slow
 def test_non_positive_mass_matrix_is_refused_alike_or_solved_by_lu(L, kind):
     n = 2 if L is indefinite else 1
     q, v = jnp.arange(1.0, n + 1), jnp.zeros(n)

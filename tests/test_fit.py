@@ -233,6 +233,7 @@ def test_compiles_once_and_reports_progress(capsys):
     assert abs(float(res.params["k"]) - 2.0) < 1e-2
 
 
+@pytest.mark.slow
 def test_least_squares_progress_and_callback(capsys):
     # Levenberg–Marquardt reports from inside its compiled loop; returning True from the callback stops it there
     obs = oscillator_data()
@@ -295,6 +296,7 @@ def test_adam_callback_stops_early_and_positivity_mask():
         jl.fit(lambda p: Partial(oscillator, p), {"m": 1.0, "k": 1.5}, obs, dt=0.05, steps=5, positive=[True])
 
 
+@pytest.mark.slow
 def test_warns_when_the_loss_ignores_parameters():
     # a parameter the model never reads has an identically zero gradient: that is almost surely a bug
     obs = oscillator_data()

@@ -68,6 +68,7 @@ print(res.steps, (after - before) // 1024)
 """
 
 
+@pytest.mark.slow
 def test_fit_memory_does_not_grow_with_the_steps_cap():
     # the loss history was preallocated to the cap: steps = 3e8 peaked at 2.75 GB for a fit that converges in ~8.
     # 5e7 steps (400 MB of float64 if preallocated) must cost no more memory than 50 steps do
@@ -78,6 +79,7 @@ def test_fit_memory_does_not_grow_with_the_steps_cap():
     assert steps < 50 and grown_mb < 150, (steps, grown_mb)
 
 
+@pytest.mark.slow
 def test_cli_fit_with_a_huge_steps_cap_finishes(tmp_path):
     # `jaxlagrange fit … --steps 100000000000` (1e11) hung (the history preallocated); a fit that converges stops
     # by itself

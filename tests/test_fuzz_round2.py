@@ -78,6 +78,7 @@ def spring_pair(q, v, t):
     return 0.5 * v @ v - 0.5 * (q[0] - q[1]) ** 2
 
 
+@pytest.mark.slow
 def test_neutral_mode_is_exactly_zero():
     # the translation has ω = 0 exactly; rounding gave ±1e-18, and a negative frequency reads as unstable
     w, _ = jl.normal_modes(spring_pair, jnp.array([0.3, -0.7]))
@@ -185,6 +186,7 @@ def test_neural_init_sizes(make, match):
         make()
 
 
+@pytest.mark.slow
 def test_neural_network_of_another_n_is_named():
     # a network made for n = 2 (input 2n = 4) called with n = 3 gave a raw dot_general error
     L = jl.neural.mlp_lagrangian(jl.neural.init_mlp_lagrangian(KEY, 2, hidden=(4,)))
@@ -244,6 +246,7 @@ def test_cli_output_size_refusal_names_cli_options(capsys):
 
 
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.slow
 def test_cli_stdout_on_a_full_device_still_writes_the_file(tmp_path):
     # `> /dev/full` made the first print raise OSError (ENOSPC): a traceback, and f.npz never written
     out = tmp_path / "f.npz"
@@ -347,6 +350,7 @@ def test_no_runaway_false_alarms_on_driven_damped_and_unstable_motion():
         assert np.all(np.asarray(tr.ok)), L
 
 
+@pytest.mark.slow
 def test_failure_flag_does_not_depend_on_the_route():
     # L = ½(1 − q²)q̇² from q = 0, q̇ = 0.5: the energy ½(1 − q²)q̇² = 1/8 gives θ/2 + sin 2θ/4 = t/2 for
     # q = sin θ, so q reaches 1, where M = 1 − q² stops being positive definite, at t = π/2: the step ending at

@@ -72,6 +72,7 @@ def _joint_names(m):
 
 
 @pytest.mark.parametrize("asset", ["inverted_pendulum.xml", "reacher.xml"])
+@pytest.mark.slow
 def test_gymnasium_assets_match_mujoco(asset):
     """gymnasium's cart-pole (slide + hinge, damping) and reacher (two hinges with armature and damping, a welded
     fingertip, two slides with ``ref``): M = mj_fullM and the Euler–Lagrange q̈ = MuJoCo's qacc_smooth, at random
@@ -157,6 +158,7 @@ FLOATING = """
 """
 
 
+@pytest.mark.slow
 def test_free_body_matches_mujoco():
     """A floating base (``<freejoint>``) carrying a damped hinge arm: MuJoCo's qvel (world linear, body angular
     velocity) maps to the quaternion rates ``quaṫ = ½ quat ⊗ (ω, 0)``; the constrained Euler–Lagrange q̈ (unit

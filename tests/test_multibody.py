@@ -52,6 +52,7 @@ def _to_pinocchio_acceleration(q, qdot, qddot, floating):
 
 
 @pytest.mark.parametrize("key", ["ur5", "double_pendulum"])
+@pytest.mark.slow
 def test_mass_matrix_and_damped_forward_dynamics_match_pinocchio(robots, key):
     # ∂²L/∂q̇² = CRBA's M(q); EL accelerations with Q = −d q̇ = ABA(q, v, −d v); to 1e-10 relative.
     robot = robots[key]
@@ -65,6 +66,7 @@ def test_mass_matrix_and_damped_forward_dynamics_match_pinocchio(robots, key):
         assert np.all(np.asarray(robot.damping) > 0)  # the URDF's <dynamics damping> is in the comparison
 
 
+@pytest.mark.slow
 def test_floating_base_matches_pinocchio_free_flyer(robots):
     # A free joint (position + unit quaternion, |quat|² = 1 by a multiplier) under the double pendulum: its
     # constrained accelerations, mapped to local velocities, equal ABA with a JointModelFreeFlyer root.
@@ -341,6 +343,7 @@ def free_body():
     return robot, momenta
 
 
+@pytest.mark.slow
 def test_free_body_conserves_momentum_and_angular_momentum():
     # A free asymmetric body (COM off the link origin) without gravity: d/dt of the linear momentum and of the
     # angular momentum along (q̇, q̈) vanish at random states on |quat| = 1.
@@ -379,6 +382,7 @@ def test_free_body_tumble_keeps_momenta_over_a_simulation():
     assert np.ptp(traj.q[:, 3:]) > 0.5  # it turned
 
 
+@pytest.mark.slow
 def test_forward_mode_derivative_rule_agrees_with_plain_autodiff(robots):
     # The Lagrangian's custom derivative rule (forward tangents, for XLA:CPU's sake) against plain reverse-mode
     # autodiff of the same function Tree.lagrangian: ∂L/∂q, ∂L/∂q̇, ∂L/∂θ, ∂L/∂g and M = ∂²L/∂q̇².

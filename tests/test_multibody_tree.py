@@ -46,6 +46,7 @@ def trees():
             "floating double pendulum": mb.from_urdf(mb.bundled_urdf("double_pendulum"), floating_base=True)}
 
 
+@pytest.mark.slow
 def test_loops_give_the_euler_lagrange_terms_of_the_lagrangian(trees):
     # M = ∂²L/∂q̇², f = ∂L/∂q − (∂²L/∂q̇∂q) q̇ by plain autodiff of Tree.lagrangian (the definition), against CRBA and
     # RNEA written as loops over the links, to rounding; every joint kind, fixed links merged into their parents, a
@@ -103,6 +104,7 @@ def test_the_compiled_program_does_not_grow_with_the_number_of_links():
     assert sizes[0] == sizes[1], sizes
 
 
+@pytest.mark.slow
 def test_chain_of_64_matches_pinocchio():
     # CRBA's M(q) and ABA's damped forward dynamics (pin.aba(q, v, −d v)) for 64 revolute joints, to 1e-10; the
     # engine's accelerations take the articulated-body algorithm there (_route.tree_backend).
@@ -145,6 +147,7 @@ def test_talos_with_a_free_base_matches_pinocchio():
                                    atol=1e-10 * np.abs(ref).max())  # fmt: skip
 
 
+@pytest.mark.slow
 def test_free_floating_tree_keeps_its_linear_momentum():
     # Without gravity a free-floating tree's L is invariant under translations of its base, so the momentum
     # conjugate to the base position, ∂L/∂ṙ (autodiff of L: the total linear momentum), is conserved (Noether),

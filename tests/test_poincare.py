@@ -50,6 +50,7 @@ def _scipy_crossings(i):
     return te[keep], ye[keep]
 
 
+@pytest.mark.slow
 def test_henon_heiles_section_on_the_surface_and_at_scipys_events():
     errs = []
     for dt in (0.02, 0.01):
@@ -74,6 +75,7 @@ def test_henon_heiles_section_on_the_surface_and_at_scipys_events():
     assert np.log2(errs[0] / errs[1]) > 3.5, errs  # located to the integrator's order
 
 
+@pytest.mark.slow
 def test_overflow_directions_and_errors():
     kw = dict(dt=0.02, steps=2000, section=x_section)
     few = jl.poincare_section(henon_heiles, Q0[:2], V0[:2], max_crossings=3, **kw)

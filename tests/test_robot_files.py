@@ -90,6 +90,7 @@ def test_branches_keep_children_in_joint_name_order():
     assert mb.assemble(links, joints).coords == ("y", "y1", "z", "z1")
 
 
+@pytest.mark.slow
 def test_mjcf_of_400_nested_bodies_with_3_hinges_each_builds():
     pytest.importorskip("mujoco")
     body = "<body pos='0 0 0.1'><joint type='hinge' axis='1 0 0'/><joint type='hinge' axis='0 1 0'/>" \

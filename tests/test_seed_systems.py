@@ -368,6 +368,7 @@ def test_cyclotron_orbit_radius_and_period():
 # --- planets and helium ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_kepler_orbits_conserve_and_obey_third_law():
     # Each planet conserves E_k = ½ m v² − GMm/r and L_k = m r × v; its period is 2π √(a³/GM), and at half a
     # period it is at aphelion a(1 + e). GM = 4π² and a_k = T_k^{2/3} put the periods 0.5, 1, 1.5 on the grid.

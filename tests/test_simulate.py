@@ -34,6 +34,7 @@ def test_shapes_and_initial_state_at_index_0():
     np.testing.assert_array_equal(tr.q[0], [1.0, 0.5])
 
 
+@pytest.mark.slow
 def test_save_every_picks_every_kth_state():
     # The saved states are exactly the states of the unsubsampled run at multiples of save_every.
     q0, v0 = jnp.array([1.0, 0.5]), jnp.array([0.1, -0.2])
