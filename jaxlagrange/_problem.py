@@ -84,10 +84,11 @@ class Problem:
 
     def replace(self, **changes) -> Problem:
         """This problem with ``changes``; ``route="entries"``/``"arrays"`` (or ``"auto"``) sets the backend of that
-        route for this problem's Lagrangian (``_route.backend``), as ``simulate`` does with the table's decision."""
+        route for this problem's Lagrangian (``_route.backend``, with ``articulated``: whether a tree's
+        articulated-body ``q̈`` may serve), as ``simulate`` does with the table's decision."""
         if "route" in changes:
             L = changes.get("lagrangian", self.lagrangian)
-            changes["backend"] = _route.backend(changes.pop("route"), L)
+            changes["backend"] = _route.backend(changes.pop("route"), L, changes.pop("articulated", True))
         return dataclasses.replace(self, **changes)
 
 

@@ -67,9 +67,11 @@ tree's ``M q̈ = f``                constant geometry folded at trace time) whil
                                   tree), and for unconstrained ``q̈`` of a tree of ``_ARTICULATED_MIN_N``
                                   coordinates or more, a free base included, ``"articulated"`` (the
                                   articulated-body algorithm on the loops, O(N) per state; a free base's 7 × 7
-                                  block solved between the scans: the Talos, n = 51, batch 4096, 267 against 606
-                                  µs per state forming and solving M, load 5–7; a single state 1314 against 416–690:
-                                  the batched runs take it). Measured side by side (batch 4096, one
+                                  block solved between the scans), which ``simulate`` takes from
+                                  ``_ARTICULATED_MIN_BATCH`` trajectories per device on (``Route.articulated``):
+                                  the Talos (n = 51) 267 against 606 µs per state forming and solving M at batch
+                                  4096, 103 against 300–375 at 64, but 1314 against 416–690 at one state (load
+                                  5–8). Measured side by side (batch 4096, one
                                   device, load 4–10, so ± a factor 2): the double pendulum (2 × 3) unrolled 0.17
                                   against 3.6 µs per state, compile 1.0 against 5.0 s; the UR5 (6 × 11) unrolled
                                   0.7 against 4–10 µs, but its 200-step ``simulate`` compiled 2 min 11 s unrolled
@@ -119,6 +121,10 @@ _UNROLLED_BUDGET = 16
 # Unconstrained motion of a tree with at least this many coordinates (a free base included) takes the articulated-body
 # algorithm (O(N) per state) instead of forming M and solving (O(N³)).
 _ARTICULATED_MIN_N = 32
+# ... and only for at least this many trajectories per device: ABA's two scans per state pay at a batch, not alone
+# (the Talos, one device, load 8: 1314 against 416–690 µs at one state, 103 against 300–375 at 64, 267 against 606
+# at 4096; the crossover between 1 and 64 not measured closer).
+_ARTICULATED_MIN_BATCH = 16
 # Fewer trajectories than this (per device) run on XLA's own sin/cos without the staged struct-of-arrays loop.
 _FAST_MIN_BATCH = 16
 # Reverse mode keeps one carried state per step (a flat scan of checkpointed steps) while they fit in this many
@@ -164,6 +170,7 @@ class Route:
     block: int | None
     chunk: int | None
     remat: bool
+    articulated: bool = True
 
 
 def fits_entries_size(n: int) -> bool:
@@ -182,14 +189,16 @@ def entries_fit(n: int, size: int | None) -> bool:
 _BACKENDS = {"entries": entries.ENTRIES, "arrays": arrays.ARRAYS}
 
 
-def backend(route: str, L) -> Backend | None:
+def backend(route: str, L, articulated: bool = True) -> Backend | None:
     """The backend of ``route`` (``"entries"`` or ``"arrays"``) for the Lagrangian ``L`` (module table): on the
-    array route a Lagrangian that carries its own terms takes the tree backend; ``"auto"``: ``None``, undecided."""
+    array route a Lagrangian that carries its own terms takes the tree backend (its articulated-body ``q̈`` where it
+    carries one, unless ``articulated`` is off: fewer trajectories per device than ``_ARTICULATED_MIN_BATCH``);
+    ``"auto"``: ``None``, undecided."""
     if route == "auto":
         return None
     if route not in _BACKENDS:
         raise ValueError(f"unknown route {route!r}: use 'auto' or one of {', '.join(map(repr, _BACKENDS))}")
-    own = tree.of(L) if route == "arrays" else None
+    own = tree.of(L, articulated) if route == "arrays" else None
     return _BACKENDS[route] if own is None else own
 
 
@@ -219,7 +228,7 @@ def decide(w: Workload, *, fast_math: bool | None = None, checkpoint=None, route
     fast_math = bool(fast_math) and route == "entries" and w.trig
     columns = fast_math and w.entrywise
     block, chunk, remat = _checkpoint_plan(w, checkpoint)
-    return Route(route, fast_math, columns, columns, block, chunk, remat)
+    return Route(route, fast_math, columns, columns, block, chunk, remat, w.batch >= _ARTICULATED_MIN_BATCH)
 
 
 def _checkpoint_plan(w: Workload, checkpoint) -> tuple[int | None, int | None, bool]:

@@ -760,7 +760,9 @@ def _decide(problem: Problem, integrator, x: _Inputs, devices, fast_math, checkp
 
     plan = route_of(x.n_saves * x.save_every) if x.n_saves else None
     decided = plan or route_of(max(x.first, 1))
-    problem = problem.replace(route=decided.route, fast_math=decided.fast_math, staged=decided.staged)
+    problem = problem.replace(
+        route=decided.route, articulated=decided.articulated, fast_math=decided.fast_math, staged=decided.staged
+    )
     return problem, plan, route_of, mesh, traced, batched
 
 

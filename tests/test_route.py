@@ -67,8 +67,7 @@ def _torque(a, q, qdot, t):
 
 
 def _final(a, q0, **options):
-    tr = jl.simulate(double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, a),
-                     **options)
+    tr = jl.simulate(double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, a), **options)
     return jnp.sum(tr.q[..., -1, :] ** 2) + jnp.sum(tr.qdot[..., -1, :] ** 2)
 
 
@@ -78,8 +77,9 @@ def test_every_route_gives_the_same_trajectory(route, fast_math, monkeypatch):
     q0 = jnp.array([[1.0, -0.5], [0.3, 0.2], [-0.7, 1.1]])
     ref = jl.simulate(double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, 0.4))
     monkeypatch.setitem(_simulate._FORCED, "route", route)
-    tr = jl.simulate(double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, 0.4),
-                     fast_math=fast_math)
+    tr = jl.simulate(
+        double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, 0.4), fast_math=fast_math
+    )
     np.testing.assert_allclose(tr.q, ref.q, rtol=0, atol=1e-12)
 
 
@@ -165,3 +165,39 @@ def test_each_route_names_its_backend_and_the_problem_carries_it():
     # the backend is static: equal problems share one treedef, so one compiled program
     assert jax.tree_util.tree_structure(problem) == jax.tree_util.tree_structure(problem.replace(route="arrays"))
     np.testing.assert_allclose(jl.accelerations(OwnDynamics())(q, q, 0.0), jnp.zeros(2))
+
+
+def test_the_articulated_body_route_needs_a_batch():
+    # ABA's q̈ serves a tree from _ARTICULATED_MIN_BATCH trajectories per device on; below, CRBA and a solve (the
+    # same M q̈ = f + Q): the backend follows the workload's batch, and both give the same accelerations
+    from jaxlagrange._backends import tree
+    from jaxlagrange._problem import make_problem
+
+    one = decide(Workload(batch=1, steps=100, save_every=1, **DP))
+    many = decide(Workload(batch=_route._ARTICULATED_MIN_BATCH, steps=100, save_every=1, **DP))
+    assert (one.articulated, many.articulated) == (False, True)
+    traced = []
+
+    def aba(q, v, t, Q):
+        traced.append(q.shape)
+        return (Q - q) / 2.0
+
+    class Own:
+        def __call__(self, q, v, t):  # L = q̇·q̇ − ½ q·q: M = 2 I, f = −q
+            return v @ v - 0.5 * q @ q
+
+        euler_lagrange_terms = staticmethod(lambda q, v, t: (2.0 * jnp.eye(q.shape[0]), -q))
+        forward_dynamics = staticmethod(aba)
+
+    p = make_problem(Own())
+    assert p.replace(route="arrays", articulated=False).backend is tree.TREE
+    assert p.replace(route="arrays", articulated=True).backend is tree.ARTICULATED
+    q = jnp.array([0.3, -0.2])
+    runs = {}
+    for b in (1, _route._ARTICULATED_MIN_BATCH):
+        traced.clear()
+        runs[b] = jl.simulate(Own(), jnp.broadcast_to(q, (b, 2)), jnp.zeros((b, 2)), dt=0.01, steps=10, devices=False)
+        assert bool(traced) == (b >= _route._ARTICULATED_MIN_BATCH), b
+    a, b = runs.values()
+    np.testing.assert_allclose(a.q[0], b.q[0], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.q[0, -1], q * np.cos(0.1 / np.sqrt(2)), rtol=0, atol=1e-9)  # q̈ = −q/2

@@ -82,9 +82,9 @@ TREE = Tree()
 ARTICULATED = Tree(articulated=True)
 
 
-def of(L) -> Tree | None:
+def of(L, articulated: bool = True) -> Tree | None:
     """The tree backend for ``L`` if it carries its own terms (``ARTICULATED`` when it also carries its forward
-    dynamics), else ``None``."""
+    dynamics and ``articulated`` is on), else ``None``."""
     if structured_terms(L) is None:
         return None
-    return ARTICULATED if structured_dynamics(L) is not None else TREE
+    return ARTICULATED if articulated and structured_dynamics(L) is not None else TREE
