@@ -44,6 +44,7 @@ def test_double_pendulum_frequencies_closed_form():
 
 
 @pytest.mark.parametrize("params", [{}, {"m1": 1.5, "m2": 0.7, "l1": 1.2, "l2": 0.6, "g": 9.0}])
+@pytest.mark.slow
 def test_cartesian_twin_has_the_same_frequencies(params):
     # four Cartesian coordinates with two rods: the tension λ ∂²C/∂q² term makes the reduced stiffness right;
     # without it the rods would not restore at all (V = m g y alone has zero Hessian)
@@ -152,6 +153,7 @@ def test_grad_jit_vmap_of_normal_modes():
     assert isinstance(lin, jl.Linearization) and lin.K.shape == (2, 2)
 
 
+@pytest.mark.slow
 def test_equilibria_with_constraints_finds_the_hanging_twin():
     # from a guess off the surface, Newton solves C = 0 together with q̈ = 0: both rods straight down
     twin = systems.catalog()["double_pendulum_cartesian"](l1=1.0, l2=0.5)
@@ -164,6 +166,7 @@ def test_equilibria_with_constraints_finds_the_hanging_twin():
 # --- gyroscopic terms --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_conical_pendulum_against_sympy_linearizer():
     # steady precession of the spherical pendulum (θ₀, φ̇ = Ω₀ with Ω₀² = g/(l cos θ₀)): gyroscopic C ≠ 0 and a
     # cyclic φ. The state matrix against SymPy's LagrangesMethod.linearize; the nutation frequency against
@@ -233,6 +236,7 @@ def test_bad_inputs_are_value_errors():
 # --- Rayleigh dissipation ------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_damped_oscillator_closed_form():
     # m ẍ + b ẋ + k x = 0 from F = ½ b ẋ²: x(t) = e^{−γt}(x₀ cos ω_d t + (γ x₀/ω_d) sin ω_d t), γ = b/2m
     m_, k, b = 1.0, 4.0, 0.6
@@ -263,6 +267,7 @@ def test_damped_oscillator_closed_form():
     np.testing.assert_allclose(jax.grad(x_end)(b), jax.grad(x_closed)(b), rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_power_balance_for_quadratic_dissipation():
     # F = ½ q̇ᵀ B(q) q̇ is homogeneous of degree 2 in q̇, so Q·q̇ = −2F and dE/dt = −2F along the motion
     dp = systems.catalog()["double_pendulum"]()

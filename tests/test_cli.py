@@ -498,6 +498,7 @@ def _handlers_set(pid: int) -> bool:
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see when the handlers are set")
 @pytest.mark.parametrize("delay", [0.0, 4.0])
+@pytest.mark.slow
 def test_ctrl_c_at_any_moment_is_interrupted_130(tmp_path, delay):
     # Ctrl-C as soon as the command starts (loading, tracing, compiling) and in the middle of a long run: one line
     # "interrupted", exit status 130, promptly, and never swallowed (the run would take minutes).

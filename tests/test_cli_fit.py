@@ -67,6 +67,7 @@ def test_fit_recovers_the_length_that_made_the_data(capsys, tmp_path, data):
     assert plt.get_fignums() == figures  # drawn on its own Figure, never through pyplot
 
 
+@pytest.mark.slow
 def test_fit_of_the_closed_form_pendulum_from_a_plain_npz(capsys, tmp_path):
     # Exact pendulum released from rest at φ0: sin(φ/2) = k sn(K + ωt | k²), k = sin(φ0/2), ω = √(g/l), and
     # φ̇ = 2kω cn dn / cos(φ/2). A bare .npz (t, q, qdot, no metadata) fits l = 1.3 with dt = the spacing of t.
@@ -180,6 +181,7 @@ def test_bad_fit_arguments_give_one_line_and_status_2(capsys, data, bad_files, a
     assert "Traceback" not in err and "fit: step" not in err
 
 
+@pytest.mark.slow
 def test_fit_table_has_stderr_and_flags_the_mass(capsys, data, tmp_path):
     # the plane pendulum's mass cancels from the motion (φ̈ = −(g/l) sin φ): fitting m and l together, the table's
     # ± column gives l a finite standard error and m "undetermined", and the library's warning names params['m']

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxlagrange as jl
 
@@ -13,6 +14,7 @@ def kepler_cylindrical(q, v, t):
     return 0.5 * (v[0] ** 2 + rho**2 * v[1] ** 2 + v[2] ** 2) + 1.0 / jnp.sqrt(rho**2 + z**2)
 
 
+@pytest.mark.slow
 def test_cyclic_coordinate_found_and_its_momentum_conserved():
     q0, v0 = jnp.array([1.0, 0.0, 0.2]), jnp.array([0.1, 0.9, 0.0])
     assert jl.cyclic_coordinates(kepler_cylindrical, q0, v0) == (1,)

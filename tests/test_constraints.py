@@ -62,6 +62,7 @@ def test_no_drift_over_1e5_coarse_steps(method):
 
 
 @pytest.mark.parametrize("method", ["rk4", "variational"])
+@pytest.mark.slow
 def test_rheonomic_bead_on_rotating_rod(method):
     # Bead on a rod rotating at ω, C = x sin ωt − y cos ωt: r(t) = r₀ cosh ωt (∂C/∂t and ∂²C/∂t² terms).
     w = 1.5
@@ -93,6 +94,7 @@ def test_constrained_batch_equals_loop():
             np.testing.assert_allclose(tr.multipliers[i], one.multipliers, rtol=1e-11)
 
 
+@pytest.mark.slow
 def test_project_puts_state_on_surface():
     # project moves an off-surface state onto C = 0 and J q̇ = 0 (mass-weighted: radial correction for a circle)
     q, v = jnp.array([0.5, -0.6]), jnp.array([0.3, 0.4])

@@ -98,6 +98,7 @@ def test_gradient_and_jvp_in_the_controls_match_central_differences():
         np.testing.assert_allclose(float(g[j, i]), float(fd), rtol=1e-5, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_batched_controls_are_independent_runs():
     # a batch of control sequences from one initial state, and one sequence shared by a batch of states
     kw = dict(dt=0.05, steps=50, forces=torque, save_every=10, fast_math=False)

@@ -50,6 +50,7 @@ def sympy_eom():
     return acc, M, E
 
 
+@pytest.mark.slow
 def test_generic_lagrangian_matches_sympy(sympy_eom):
     # EL accelerations, mass matrix and energy function of a time- and velocity-dependent L match SymPy to rounding.
     acc, M, E = sympy_eom
@@ -79,6 +80,7 @@ def test_residual_vanishes_on_accelerations_and_forces_enter_with_sign():
     )
 
 
+@pytest.mark.slow
 def test_gauge_transformation_leaves_eom_unchanged():
     # L → L + dΛ/dt = L + ∇Λ·q̇ + ∂Λ/∂t changes no Euler–Lagrange equation.
     Lam = lambda q, t: jnp.sin(q[0] * q[1]) * jnp.cos(t) + q[0] ** 3 * t  # noqa: E731

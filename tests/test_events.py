@@ -42,6 +42,7 @@ def drop(e, z0, v0=0.0, K=6, steps=300):
     return jl.simulate(ball, q0, v0, dt=0.01, steps=steps, events=[ev], max_events=K)
 
 
+@pytest.mark.slow
 def test_bouncing_ball_batch_each_at_its_own_closed_form():
     # twenty balls, twenty heights and launch speeds: every trajectory has its own impact times; more than the
     # two passes of 8 cover, so the search runs on the firing ones only (gathered, then scattered back)
@@ -90,6 +91,7 @@ def test_event_time_derivatives_are_the_closed_forms():
     np.testing.assert_allclose(g[1], J[1, 2] + J[1, 3], rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_restitution_is_the_impulse_along_the_guard_in_the_metric_of_M():
     # a particle in the plane with a constant non-diagonal mass matrix, hitting the tilted wall n·q = 1
     M = jnp.array([[2.0, 0.6], [0.6, 1.0]])
@@ -116,6 +118,7 @@ def test_restitution_is_the_impulse_along_the_guard_in_the_metric_of_M():
     np.testing.assert_allclose(E, E[0], rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_terminal_event_stops_and_holds_the_post_reset_state():
     ev = jl.Event(floor, reset=lambda q, v, t: (q + 5.0, -v), terminal=True)
     tr = jl.simulate(ball, jnp.array([1.0]), jnp.array([0.0]), dt=0.01, steps=100, events=[ev])
@@ -127,6 +130,7 @@ def test_terminal_event_stops_and_holds_the_post_reset_state():
     np.testing.assert_allclose(tr.qdot[after, 0], np.sqrt(2 * G), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_overflow_and_zeno_are_flagged():
     # e = 0.5: the impacts pile up at t∞ = t₁ + (2 v₁/g) e/(1 − e) ≈ 1.35 s, within the 2 s run
     tr = drop(0.5, 1.0, K=4, steps=200)
@@ -135,6 +139,7 @@ def test_overflow_and_zeno_are_flagged():
     np.testing.assert_allclose(tr.events.t, t, atol=1e-9)  # the first K kept
 
 
+@pytest.mark.slow
 def test_two_guards_fire_in_time_order():
     # a ball between a floor z = 0 and a ceiling z = 1.2, launched upwards: ceiling first, then the floor
     ceiling = jl.Event(lambda q, v, t: 1.2 - q[0], restitution=1.0)

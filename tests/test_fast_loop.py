@@ -18,6 +18,7 @@ def _states(B):
     return jnp.stack([jnp.array([1.0, -0.5]) + 0.01 * i for i in range(B)]), jnp.zeros((B, 2))
 
 
+@pytest.mark.slow
 def test_fast_and_exact_agree_to_rounding():
     q0, v0 = _states(24)
     fast = jl.simulate(double_pendulum, q0, v0, dt=1e-2, steps=200, fast_math=True)

@@ -123,6 +123,7 @@ def test_derivatives_are_the_closed_forms(variant):
     )  # 1 ulp in the pair, half an ulp in the product
 
 
+@pytest.mark.slow
 def test_float32_within_one_ulp_of_the_correctly_rounded_value():
     # float32 has its own kernels (reduction in float64, FreeBSD's float polynomials in float32). Oracle: NumPy's
     # float64 sin/cos rounded to float32, i.e. the correctly rounded value to within double rounding; 10⁷ points
@@ -184,6 +185,7 @@ def _lagrangians():
 
 
 @pytest.mark.parametrize("index", [0, 1], ids=["double_pendulum", "chain"])
+@pytest.mark.slow
 def test_scalarized_lagrangian_fast_math_matches(index):
     # L, and its 1st, 2nd and 3rd directional derivatives (the orders the engine takes: momenta, mass matrix, the
     # time derivative of the mass matrix) with fast sin/cos agree with XLA's sin/cos to 1e-14, batched and jitted

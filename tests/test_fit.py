@@ -272,6 +272,7 @@ def test_solver_option_reaches_simulate():
         jl.fit(model, {"k": 1.8}, obs, dt=0.05, solver="qr")
 
 
+@pytest.mark.slow
 def test_adam_callback_stops_early_and_positivity_mask():
     # returning True from the callback stops the fit; a mask fits only the chosen leaves in log space
     obs = oscillator_data(k=2.0, m=1.0)
@@ -336,6 +337,7 @@ def test_bad_inputs():
 # --- uncertainty and identifiability
 
 
+@pytest.mark.slow
 def test_covariance_matches_the_closed_form_gauss_newton_estimate():
     # x = cos(ωt), ω = √k: the Jacobian of (x, ẋ) with respect to k is known in closed form, so σ² (JᵀJ)⁻¹ with
     # σ² = RSS/(N − 1) can be computed independently of the integrator and of the log-space fit (positive=True)
@@ -382,6 +384,7 @@ def test_stderr_coverage_over_noise_seeds():
     assert 0.48 <= np.mean(np.abs(z) < 1) <= 0.88, np.mean(np.abs(z) < 1)
 
 
+@pytest.mark.slow
 def test_plane_pendulum_mass_is_flagged_unidentifiable():
     # L = ½ m l² θ̇² + m g l cos θ: m cancels from θ̈ = −(g/l) sin θ, so no data determine it; l is determined
     g, l_true = 9.81, 1.0
@@ -411,6 +414,7 @@ def test_a_scale_common_to_all_of_L_is_flagged():
     assert abs(float(res.params["k"]) / float(res.params["m"]) - 2.0) < 1e-3  # the ratio is determined
 
 
+@pytest.mark.slow
 def test_schur_complement_step_equals_the_dense_solve():
     # the structured Levenberg–Marquardt step (each window's state eliminated onto the parameters) against a dense
     # solve of (JᵀJ + λD) δ = −Jᵀr with the block-arrowhead J assembled in NumPy
@@ -433,6 +437,7 @@ def test_schur_complement_step_equals_the_dense_solve():
     np.testing.assert_allclose(np.ravel(Jd), J @ dense, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_optimistix_instance_and_tolerances():
     # an optimistix solver instance runs on the flattened residuals (dense), and the result is judged by the same
     # criterion as every other optimizer; tolerances= tightens it

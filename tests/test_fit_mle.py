@@ -163,6 +163,7 @@ def oscillator(p, q, v, t):
     return 0.5 * v[0] ** 2 - 0.5 * p["k"] * q[0] ** 2
 
 
+@pytest.mark.slow
 def test_a_refit_of_the_same_structure_compiles_nothing():
     # the compiled Jacobian and solver are keyed on the traced program, not on the Python objects: a fresh lambda
     # building the same model, new data of the same shapes and another params0 reuse every compiled program
@@ -170,7 +171,9 @@ def test_a_refit_of_the_same_structure_compiles_nothing():
     events = []
 
     def listen(event, duration, **kw):
-        if event == "/jax/core/compile/backend_compile_duration":
+        # the lowering of a program to StableHLO: every compile starts with it, including one that the persistent
+        # compilation cache (the suite's, see conftest.py) then answers without calling XLA
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
             events.append(event)
 
     t = np.arange(41) * 0.05

@@ -312,6 +312,7 @@ def test_variational_failure_says_the_state_was_finite():
         jl.raise_if_failed(tr)
 
 
+@pytest.mark.slow
 def test_variational_flag_does_not_depend_on_an_unrelated_coordinate():
     # a free coordinate x beside a stiff quartic y (L = ½|q̇|² − 25 y⁴, dt = 0.1): y's Newton iteration diverges
     # whatever x is; the convergence test was relative to max|q|, so x = 10⁶ hid it

@@ -143,6 +143,7 @@ def test_grad_constrained_matches_finite_differences(method):
     assert_close_rel(g(*args), fd_gradient(f, args), 1e-6)
 
 
+@pytest.mark.slow
 def test_forward_mode_matches_finite_differences_and_reverse_mode(dp_functions):
     # jvp along a direction = the directional finite difference, and ⟨grad, u⟩ (reverse) = jvp (forward)
     f, g = dp_functions["rk4"]
@@ -156,6 +157,7 @@ def test_forward_mode_matches_finite_differences_and_reverse_mode(dp_functions):
     assert abs(float(jvp) - rev) <= 1e-10 * abs(rev)
 
 
+@pytest.mark.slow
 def test_forward_mode_constrained_variational():
     # jacfwd through the constrained variational integrator equals finite differences in the initial angle
     f = jax.jit(Partial(cp_loss, "variational"))
@@ -173,6 +175,7 @@ def anharmonic(p, q, v, t):
     return 0.5 * jnp.dot(v, v) - 0.5 * p * jnp.dot(q, q) - 0.25 * jnp.sum(q**4)
 
 
+@pytest.mark.slow
 def test_vmap_of_grad_equals_grad_of_vmap():
     # per-sample gradients by vmap(grad) equal the gradient of the summed batch loss, grad(sum ∘ vmap)
     def loss(k, q0):
@@ -257,6 +260,7 @@ def test_reverse_mode_memory_is_bounded_by_checkpointing():
     batch = 16
     runs = {"auto_1e3": (1000, "auto"), "auto_3e4": (30000, "auto"), "off_1e4": (10000, "off")}
     env = {**os.environ, "XLA_FLAGS": "--xla_cpu_enable_concurrency_optimized_scheduler=false"}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)  # each child compiles its own program: the peak includes the compile
     procs = {
         k: subprocess.Popen(
             [sys.executable, "-c", MEMORY_CHILD, str(s), str(batch), c],

@@ -22,6 +22,7 @@ def random_states(n, k=8, scale=1.0):
     return scale * jax.random.normal(kq, (k, n)), scale * jax.random.normal(kp, (k, n))
 
 
+@pytest.mark.slow
 def test_charged_particle_hamiltonian():
     # H = (p − qA/c)²/2m + qφ with the uniform-field potentials φ = −E·r, A = ½ B × r; q̇ = (p − qA/c)/m is
     # reached in one Newton step (L is quadratic in q̇): two steps, the second one below the tolerance, suffice
@@ -58,6 +59,7 @@ def relativistic(m, c, k):
 
 
 @pytest.mark.parametrize("scale", [0.3, 3.0, 100.0])
+@pytest.mark.slow
 def test_relativistic_particle(scale):
     # H = √(p²c² + m²c⁴) + V and q̇ = p c²/E, to rounding, from slow (γ ≈ 1) to ultrarelativistic (γ ≈ 100)
     m, c, k = 1.3, 2.0, 0.7
@@ -109,6 +111,7 @@ def test_canonical_brackets_and_angular_momentum_algebra():
     np.testing.assert_allclose(LH, 0.0, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_hamilton_equations_agree_with_euler_lagrange():
     # for the double pendulum, (q̇, ṗ) at p = ∂L/∂q̇: q̇ back, and ṗ = d/dt ∂L/∂q̇ along the EL motion (q̈ from
     # jl.accelerations); {f, H} = df/dt for f = pᵢ

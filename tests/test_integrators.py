@@ -104,6 +104,7 @@ def test_variational_map_is_symplectic(order):
     np.testing.assert_allclose(D.T @ Om @ D, Om, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_rk4_energy_drift_is_small_and_fourth_order():
     # RK4 is not symplectic, but its energy error at dt = 1e-3 over 10 s is tiny and scales as dt⁴.
     q0, v0 = jnp.array([1.2, -0.4]), jnp.array([0.0, 0.0])

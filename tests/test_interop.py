@@ -97,6 +97,7 @@ def test_gradient_through_diffeqsolve_matches_finite_differences():
     np.testing.assert_allclose(finals, singles, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_constrained_vector_field_and_projection():
     # the Cartesian pendulum (a System with its rod) against the angle form: x = l sin φ, y = −l cos φ; the
     # solution drifts off C = 0 slowly, and project() puts it back to rounding

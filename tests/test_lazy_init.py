@@ -63,6 +63,7 @@ def test_star_import_and_unknown_names():
     assert not hasattr(jl, "simulat")
 
 
+@pytest.mark.slow
 def test_importing_the_package_or_the_command_line_loads_no_jax():
     code = (
         "import sys, jaxlagrange, jaxlagrange.cli\n"

@@ -50,6 +50,7 @@ def test_spd_solve_refuses_indefinite(n):
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 6, 8])
+@pytest.mark.slow
 def test_ldl_entries_solve_matches_numpy(n):
     # the scalar-entry LDLᵀ solve (small-n hot path), batched under jit+vmap, several right-hand sides at once
     rng = np.random.default_rng(10 + n)

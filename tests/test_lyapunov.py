@@ -72,6 +72,7 @@ def test_integrable_shear_decays_like_log_t_over_t():
     assert 0 < float(lam) < np.log(t[-1]) / t[-1]
 
 
+@pytest.mark.slow
 def test_chaotic_double_pendulum_positive_and_matches_two_trajectory_estimate():
     # high-energy double pendulum is chaotic: λ > 0; and the jvp (tangent) estimate equals the classical one from
     # a companion trajectory at distance ε, renormalized the same way (Benettin with finite differences)
@@ -110,6 +111,7 @@ def test_flow_jacobian_harmonic_closed_form():
     np.testing.assert_allclose(J, exact, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_flow_jacobian_determinant_is_liouville():
     # Liouville in (q, q̇): phase volume is conserved in (q, p), so det ∂(q, q̇)/∂(q0, q̇0) = det M(q0) / det M(q(t))
     q0, v0 = jnp.array([[1.0, -0.5], [2.0, 1.0]]), jnp.array([[0.0, 0.3], [1.0, 0.0]])

@@ -408,6 +408,7 @@ def test_forward_mode_derivative_rule_agrees_with_plain_autodiff(robots):
     np.testing.assert_allclose(M1, M2, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_actuated_joints_take_the_controls_input(robots):
     # with_actuators: Q(q, q̇, t, u) = −d q̇ + S u, so the input matrix of the linearization about the hanging rest
     # state is B = [0; M⁻¹ S] (state_space with x = (q, q̇)), here with only the elbow (second joint) driven.

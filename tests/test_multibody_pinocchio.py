@@ -37,6 +37,7 @@ def test_coordinates_follow_pinocchios_depth_first_order_on_every_urdf():
     assert checked >= 30
 
 
+@pytest.mark.slow
 def test_xarm7_mass_matrix_and_damped_dynamics():
     path = str(ROBOTS / "xarm_description/urdf/xarm7.urdf")
     robot, model = jl.multibody.from_urdf(path), pin.buildModelFromUrdf(path)

@@ -73,6 +73,7 @@ def test_loops_give_the_euler_lagrange_terms_of_the_lagrangian(trees):
             np.testing.assert_allclose(inverse(q, v, a), M2 @ a - f2, rtol=0, atol=1e-11 * scale, err_msg=name)
 
 
+@pytest.mark.slow
 def test_articulated_body_algorithm_solves_the_euler_lagrange_equations(trees):
     # ABA's q̈ (no mass matrix formed) solves M q̈ = f + τ with M, f of CRBA and RNEA (checked against autodiff of
     # L above), on the random trees: fixed base, and free base (its 7×7 block solved between the scans, the

@@ -56,6 +56,7 @@ def test_structured_mass_matrix_is_spd_and_is_the_hessian_of_L():
 
 
 @pytest.mark.parametrize("dtype, rtol", [(jnp.float64, 1e-10), (jnp.float32, 1e-4)])
+@pytest.mark.slow
 def test_structured_accelerations_match_the_lnn_formula(dtype, rtol):
     # the engine's Euler–Lagrange solve against the LNN paper's pinv formula, on random states
     n = 2

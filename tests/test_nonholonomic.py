@@ -26,6 +26,7 @@ def test_knife_edge_on_inclined_plane():
     np.testing.assert_allclose(np.asarray(sk.velocity_constraints(tr.q[-1], tr.qdot[-1], 0.0)), 0.0, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_rolling_disk_rolls_on_a_circle():
     # Vertical disk rolling without slipping: θ̇ and φ̇ stay constant and the contact point runs on a circle of
     # radius R φ̇ / θ̇ (closed form); the constraint does no work, so the energy is conserved.

@@ -36,6 +36,7 @@ def _energy_axes(fig):
     return next(ax for ax in fig.axes if ax.get_xlabel() == "t")
 
 
+@pytest.mark.slow
 def test_summary_figure_draws_the_closed_form_physics(double_pendulum, tmp_path):
     # The energy panel is (h − h0)/|h0| of the closed-form double-pendulum energy; the path panel is the bob
     # positions l1 (sin θ1, −cos θ1) and that plus l2 (sin θ2, −cos θ2); a batch of 3 gives 3 curves per coordinate.
@@ -64,6 +65,7 @@ def test_summary_figure_draws_the_closed_form_physics(double_pendulum, tmp_path)
     assert os.listdir(tmp_path) == ["dp.png"]  # written atomically, no temporary left
 
 
+@pytest.mark.slow
 def test_helix_of_a_charged_particle(user, tmp_path):
     # Uniform B ẑ: the particle from (0.5, 0, 0) with v = (0, 1, 0.3) circles the axis (1, 0) with the cyclotron
     # radius m v⊥/(e B) = 0.5 while drifting along z at 0.3: a helix, drawn in 3-D.
@@ -91,6 +93,7 @@ def test_non_conservative_system_shows_the_energy_function(user):
     assert "not conserved: L depends on t" in ax_e.get_title()
 
 
+@pytest.mark.slow
 def test_animation_frames(double_pendulum, user, tmp_path):
     # A GIF with the requested number of frames, evenly subsampled; the pendulum moves, so frames differ.
     system, traj = double_pendulum

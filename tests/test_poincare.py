@@ -128,6 +128,7 @@ def test_stroboscopic_section_in_t_equals_the_saved_states(batch):
     np.testing.assert_allclose(ps.qdot[..., :4, :], tr.qdot[..., :4, :], rtol=0, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_size_and_argument_refusals():
     kw = dict(dt=0.02, steps=10, section=x_section)
     # the result's size is refused up front, as simulate's (the bug: 3 × 8 GB were allocated and died)

@@ -47,6 +47,7 @@ def test_tool_frame_placement_and_jacobian_are_the_planar_closed_form(arm):
     np.testing.assert_allclose(J, expected, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_frame_jacobian_of_a_tumbling_free_body_is_its_velocity():
     # a free body's frame moves with ṗ (the rates of x, y, z) and ω = 2 vec(quaṫ ⊗ quat̄) in the world: the
     # Jacobian in the seven coordinate rates gives both, for rates tangent to |quat| = 1

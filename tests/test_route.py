@@ -73,6 +73,7 @@ def _final(a, q0, **options):
 
 @pytest.mark.parametrize("route", ["entries", "arrays"])
 @pytest.mark.parametrize("fast_math", [True, False])
+@pytest.mark.slow
 def test_every_route_gives_the_same_trajectory(route, fast_math, monkeypatch):
     q0 = jnp.array([[1.0, -0.5], [0.3, 0.2], [-0.7, 1.1]])
     ref = jl.simulate(double_pendulum, q0, jnp.zeros_like(q0), dt=1e-2, steps=40, forces=Partial(_torque, 0.4))
@@ -97,6 +98,7 @@ def test_every_reverse_plan_gives_the_same_gradient():
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_simulate_asks_the_table_with_the_transform_it_runs_under(monkeypatch):
     seen = []
     real = _route.decide

@@ -400,6 +400,7 @@ def helium_energy(p, q, v):
     return kin + p["q"] * p["Q"] * (1 / n(r1) + 1 / n(r2)) + p["q"] ** 2 / n(r1 - r2)
 
 
+@pytest.mark.slow
 def test_helium_energy_and_coupling():
     # Total energy (the seed's T + V) is conserved along a simulated orbit; the coupling shifts each electron's
     # acceleration by exactly the Coulomb repulsion ±q² (r₁ − r₂)/|r₁ − r₂|³ / m.

@@ -45,6 +45,7 @@ def test_save_every_picks_every_kth_state():
         np.testing.assert_allclose(sub.qdot, full.qdot[::10], rtol=0, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_batch_over_two_leading_axes_equals_loop():
     # Independent initial conditions in a (2, 3) batch give the same trajectories as one-by-one runs.
     rng = np.random.default_rng(1)
@@ -59,6 +60,7 @@ def test_batch_over_two_leading_axes_equals_loop():
 
 
 @pytest.mark.parametrize("method", ["rk4", "variational"])
+@pytest.mark.slow
 def test_float32_in_float32_out(method):
     # dtype follows q0/qdot0, even with x64 enabled: float32 stays float32, float64 stays float64.
     L = jax.tree_util.Partial(pendulum, P)
@@ -91,6 +93,7 @@ def test_small_angle_pendulum_matches_closed_form():
     np.testing.assert_allclose(tr.q[:, 0], phi0 * np.cos(np.sqrt(9.81) * np.asarray(tr.t)), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_works_under_jit_vmap_and_grad():
     # simulate composes with jit, vmap and grad; grad matches a central finite difference.
     def final(g, q0):

@@ -48,6 +48,7 @@ def check_all(f, x0, xs):
 XS = jnp.array([0.8, 1.0, 1.3])
 
 
+@pytest.mark.slow
 def test_simulate_closure():
     def f(R):
         return jl.simulate(pendulum(R), jnp.array([0.5]), jnp.array([0.0]), dt=1e-3, steps=20).q[-1, 0]
