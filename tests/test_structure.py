@@ -176,3 +176,16 @@ def test_simulate_reads_as_stages():
         if where.startswith("jaxlagrange/_simulate.py:") and where.endswith(" simulate")
     ]
     assert n <= 60, f"simulate's body has {n} lines of code, docstring aside"
+
+
+def test_every_package_is_installed():
+    # pyproject lists its packages by name: one left out imports from a checkout (and an editable install) but is
+    # missing from a wheel, so every folder of the package with an __init__.py must be in the list
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(config["packages"])
+    found = {".".join(p.parent.relative_to(ROOT).parts) for p in PKG.rglob("__init__.py")}
+    found |= {"jaxlagrange.systems"}  # systems/ is mapped in by package-dir
+    assert config["package-dir"]["jaxlagrange.systems"] == "systems"
+    assert found == listed, (found - listed, listed - found)
