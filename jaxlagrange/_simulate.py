@@ -316,7 +316,12 @@ def _cut_at_events(integrator, problem: Problem, events, s, s_new, good, t, t0, 
         )
         return _where(fire, x_ev, s_new), rec_ev
 
-    s_new, rec = jax.lax.cond(jnp.any(fire), handle, lambda: (s_new, rec))
+    # checkpointed: under reverse mode a cond stores the residuals of both branches, the untaken one's as zeros, so
+    # the search's (the compacted passes, the record) were written on every step, fired or not; checkpointed, they
+    # are its inputs, and a step that fires recomputes its search on the way back. Measured (1024 double pendulums,
+    # 300 steps, a guard that never fires, load 1): the gradient 1.14 -> 0.14 s (8x), 21.7 -> 5.4 x its forward run
+    # (5.0-5.7 x without events); with the elbow stop 1.75 -> 1.50 s
+    s_new, rec = jax.lax.cond(jnp.any(fire), jax.checkpoint(handle), lambda: (s_new, rec))
     q, v = _sides(integrator, problem, s_new)
     return s_new, good & _all_finite(q) & _all_finite(v), rec
 
