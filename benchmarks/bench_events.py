@@ -27,14 +27,18 @@ import jaxlagrange as jl  # noqa: E402
 from jaxlagrange import systems  # noqa: E402
 
 
-def median_time(f, reps):
-    f()
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
+def median_times(fs, reps):
+    """Median seconds of each of ``fs``, measured in turn (round robin after one warm-up call of each), so that a
+    burst of load on the shared machine falls on all of them rather than on one."""
+    for f in fs:
         jax.block_until_ready(f())
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+    ts = [[] for _ in fs]
+    for _ in range(reps):
+        for f, out in zip(fs, ts):
+            t = time.perf_counter()
+            jax.block_until_ready(f())
+            out.append(time.perf_counter() - t)
+    return [float(np.median(t)) for t in ts]
 
 
 def main():
@@ -53,9 +57,7 @@ def main():
     def run(sys, events=None):
         return lambda: jl.simulate(sys, q0, v0, events=events, **kw).q
 
-    t_plain = median_time(run(dp), reps)
-    t_never = median_time(run(dp, never), reps)
-    t_stop = median_time(run(stop), reps)
+    t_plain, t_never, t_stop = median_times([run(dp), run(dp, never), run(stop)], reps)
     fired = jl.simulate(stop, q0, v0, **kw).events.count
     print(f"load {os.getloadavg()[0]:.2f}; batch {B}, {S} RK4 steps, double pendulum, float64")
     print(f"no events          {t_plain:8.3f} s  {B * S / t_plain / 1e6:6.2f} M steps/s")
@@ -71,8 +73,7 @@ def main():
     for name, events in (("no events", None), ("never-firing guard", never)):
         f = jax.jit(loss(events))
         g = jax.jit(jax.grad(loss(events)))
-        tf = median_time(lambda f=f: f(v0), reps)
-        tg = median_time(lambda g=g: g(v0), reps)
+        tf, tg = median_times([lambda f=f: f(v0), lambda g=g: g(v0)], reps)
         print(f"gradient/forward, {name:18s} {tg / tf:6.2f}  (forward {tf:.3f} s, gradient {tg:.3f} s)")
 
 
