@@ -83,7 +83,8 @@ def main():
     # motion can determine
     qdd = np.gradient(np.asarray(exact.qdot), args.dt, axis=0)
     qs, vs, qdds = np.asarray(exact.q[::5]), np.asarray(exact.qdot[::5]), qdd[::5]
-    Y = np.asarray(jax.jit(jax.vmap(mb.regressor(base)))(qs, vs, qdds)).reshape(-1, 10 * len(links))
+    # per link (merge=False): its columns follow `links`, the parameters the fit estimates
+    Y = np.asarray(jax.jit(jax.vmap(mb.regressor(base, merge=False)))(qs, vs, qdds)).reshape(-1, 10 * len(links))
     s = np.linalg.svd(Y, compute_uv=False)
     rank = int(np.sum(s > 1e-9 * s[0]))
     k = 10 * len(links) + n
