@@ -1,6 +1,7 @@
-"""A whole-robot identification by ``jl.fit``: every inertial parameter and the joint damping of the bundled UR5
-(6 joints, 8 moving links: 80 inertial parameters and 6 dampings), from joint positions alone under a logged torque,
-end to end with compilation.
+"""A whole-robot identification by ``jl.fit``: every inertial parameter and the joint damping of an arm, from joint
+positions alone under a logged torque, end to end with compilation. ``--robot ur5`` (the bundled UR5: 6 joints,
+8 moving links, 80 inertial parameters and 6 dampings) or ``panda`` (example-robot-data's Panda, a benchmark extra,
+its fingers locked: 7 joints).
 
 Data: ``jl.simulate`` of the true robot (RK4 at ``dt``) under a multisine torque logged at every step (the input
 of a torque-controlled arm, added to the gravity torque of the start configuration so that the arm swings about it
@@ -11,7 +12,7 @@ Checks: the number of determined directions equals the rank of the regressor sta
 the dampings), and every base combination (the right singular vectors of that stacked regressor) lies within 3
 standard errors of the truth.
 
-    python benchmarks/bench_fit_robot.py [--seconds 1.0] [--window 10] [--off 0.2]
+    python benchmarks/bench_fit_robot.py [--robot ur5|panda] [--seconds 1.0] [--window 10] [--off 0.2]
 """
 
 from __future__ import annotations
@@ -32,6 +33,22 @@ import jaxlagrange as jl
 import jaxlagrange.multibody as mb
 
 
+def _panda():
+    # example-robot-data's Panda (a benchmark extra), its fingers held shut: the 7 joints of the arm
+    from importlib import metadata
+
+    robots = metadata.distribution("example-robot-data").locate_file("cmeel.prefix/share/example-robot-data/robots")
+    urdf = str(robots / "panda_description" / "urdf" / "panda.urdf")
+    return mb.from_urdf(urdf, lock={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0})
+
+
+# the robot and the configuration the excitation swings it about
+ROBOTS = {
+    "ur5": (lambda: mb.from_urdf(mb.bundled_urdf("ur5")), [0.0, -1.2, 1.0, -0.5, 0.8, 0.0]),
+    "panda": (_panda, [0.0, -0.3, 0.0, -2.0, 0.0, 1.8, 0.8]),
+}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=1.0)
@@ -40,11 +57,15 @@ def main():
     ap.add_argument("--window", type=int, default=10)
     ap.add_argument("--sigma", type=float, default=1e-4)
     ap.add_argument("--off", type=float, default=0.2)
+    ap.add_argument(
+        "--robot", choices=sorted(ROBOTS), default="ur5", help="the bundled UR5, or example-robot-data's Panda"
+    )
     args = ap.parse_args()
     print(f"load {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores")
     t_start = time.perf_counter()
 
-    base = mb.from_urdf(mb.bundled_urdf("ur5")).with_actuators()
+    load, q0 = ROBOTS[args.robot]
+    base = load().with_actuators()
     links = [base.tree.links[i] for i in base.tree.bodies]
     n = len(base.coords)
     truth = {"inertials": base.inertials, "damping": jnp.linspace(0.2, 0.7, n)}
@@ -53,7 +74,7 @@ def main():
         return base.with_inertials(p["inertials"]).with_damping(p["damping"])
 
     steps = round(args.seconds / args.dt)
-    q0 = jnp.array([0.0, -1.2, 1.0, -0.5, 0.8, 0.0])
+    q0 = jnp.asarray(q0)
     tk = np.arange(steps) * args.dt
     rng = np.random.default_rng(0)
     freq, phase = rng.uniform(0.5, 3.0, (4, n)), rng.uniform(0, 2 * np.pi, (4, n))
