@@ -131,7 +131,7 @@ def main():
         t = time.perf_counter()
         jax.block_until_ready(g(U))
         first = time.perf_counter() - t
-        print(f"  {name:14s} compile + first call {first:6.2f} s, then {best(lambda: g(U), reps=5) * 1e3:7.2f} ms")
+        print(f"  {name:14s} compile + first call {first:6.2f} s, then {best(lambda g=g: g(U), reps=5) * 1e3:7.2f} ms")
 
 
 if __name__ == "__main__":
