@@ -57,6 +57,21 @@ def periodic_orbit(return_map: Callable, x0, *, tol: float = 1e-11, max_iter: in
     Returns:
       PeriodicOrbit: the fixed point, the multipliers (eigenvalues of ``DP``), ``DP``, the residual, the steps
         taken and whether they converged.
+
+    Examples:
+        The period map of a damped oscillator ``q̈ = −q − 0.2 q̇`` over ``T = 2π`` fixes the rest state, and its
+        multipliers are ``exp((−0.1 ± i √0.99) T)``, of modulus ``exp(−0.1 T) = 0.5335``:
+
+        >>> import jax, jax.numpy as jnp
+        >>> import jaxlagrange as jl
+        >>> L = lambda q, v, t: 0.5 * v @ v - 0.5 * q @ q
+        >>> def period_map(x):
+        ...     run = jl.simulate(L, x[:1], x[1:], dt=2 * jnp.pi / 200, steps=200, save_every=200,
+        ...                       forces=lambda q, v, t: -0.2 * v, check=False)
+        ...     return jnp.concatenate([run.q[-1], run.qdot[-1]])
+        >>> orbit = jl.periodic_orbit(period_map, jnp.array([0.3, -0.1]))
+        >>> bool(orbit.converged), [round(float(abs(m)), 4) for m in orbit.multipliers]
+        (True, [0.5335, 0.5335])
     """
     x = jnp.asarray(x0)
     if x.ndim != 1 or x.shape[0] == 0 or not jnp.issubdtype(x.dtype, jnp.floating):
