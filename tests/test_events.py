@@ -185,6 +185,42 @@ def test_bad_guards_resets_and_options_are_refused_before_the_run():
 
 
 @pytest.mark.slow
+def test_fit_through_impacts_is_the_single_shooting_estimate():
+    # jl.fit of a System with events integrates them (windows of 8 saves with continuity, the start state free):
+    # its estimate equals single shooting's Gauss–Newton on the same heights in (e, z₀, ż₀), whose Jacobian is
+    # forward mode through the impact times; the standard errors agree (σ̂² σ² (JᵀJ)⁻¹, σ̂² = RSS/ν), and e
+    # is within 3σ of the truth
+    from jaxlagrange import systems
+
+    every, steps, sigma = 5, 200, 0.005
+    truth = systems.bouncing_ball(e=0.75)
+    exact = jl.simulate(truth, truth.q0, truth.qdot0, dt=0.01, steps=steps, save_every=every)
+    z = np.asarray(exact.q[:, 0]) + sigma * np.random.default_rng(0).normal(size=exact.t.shape)
+    obs = jl.Trajectory(exact.t, jnp.asarray(z)[:, None], None)
+    res = jl.fit(lambda e: systems.bouncing_ball(e=e), jnp.array(0.6), obs, dt=0.01, weights=(1 / sigma**2, 0.0),
+                 window=8)  # fmt: skip
+
+    def heights(p):  # p = (e, z₀, ż₀)
+        ball = systems.bouncing_ball(e=p[0])
+        return jl.simulate(ball, p[1:2], p[2:3], dt=0.01, steps=steps, save_every=every).q[:, 0]
+
+    residual = jax.jit(lambda p: heights(p) - z)
+    jac = jax.jit(jax.jacfwd(residual))
+    p = jnp.array([0.6, z[0], 0.0])
+    for _ in range(10):
+        r, J = np.asarray(residual(p)), np.asarray(jac(p))
+        p = p - np.linalg.lstsq(J, r, rcond=None)[0]
+    r, J = np.asarray(residual(p)), np.asarray(jac(p))
+    s2 = (r @ r / sigma**2) / (r.size - 3)  # σ̂² = RSS/ν in the weighted residuals, ν = N − 3 unknowns
+    se = sigma * np.sqrt(s2 * np.linalg.inv(J.T @ J)[0, 0])
+    assert res.converged
+    np.testing.assert_allclose(float(res.params), float(p[0]), rtol=1e-6)
+    np.testing.assert_allclose(res.residual_variance, s2, rtol=1e-3)
+    np.testing.assert_allclose(float(res.stderr), se, rtol=1e-3)
+    assert abs(float(p[0]) - 0.75) < 3 * se
+
+
+@pytest.mark.slow
 def test_sweep_with_events_each_value_at_its_own_closed_form():
     # jl.sweep over gravity: the first impact at t₁ = √(2 z₀ / g) for each value
     def model(g):
