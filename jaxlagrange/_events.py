@@ -494,9 +494,14 @@ def _capacity(B: int) -> int:
 def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_axis, rec, fire):
     """``cut_at_events`` on the firing trajectories only: gathered ``C`` at a time (``jnp.nonzero`` with a fixed
     size), cut, and scattered back, in at most ``_PASSES`` passes, each under a batch-level ``cond`` on any being
-    left; a step in which more fire runs the dense ``cut_at_events`` on the whole batch instead. Measured on the
-    double pendulum with an elbow stop (``benchmarks/bench_events.py --quick``, load 7–12): the search on the whole
-    batch cost 74× the run without events, ⌈B/C⌉ compacted passes 7.9×, two passes and the dense fallback 4.2×."""
+    left; the trajectories still left after them (a step in which more fire) run the dense ``cut_at_events``.
+    Measured on the double pendulum with an elbow stop (``benchmarks/bench_events.py --quick``, load 7–12): the
+    search on the whole batch cost 74× the run without events, ⌈B/C⌉ compacted passes 7.9×, two passes and the
+    dense fallback 4.2×.
+
+    Each pass's ``cond`` returns its ``C`` rows, and the scatter into the state and the record is outside it, in
+    the passes' own loop body: scattered inside the branch, the whole record (``B × K × (3n + 2)`` values) was
+    copied on every firing step (at 4096 × 1000 steps, ``K = 32``: 1.11 s against 0.64 s without the record)."""
     B = fire.shape[0]
     C = _capacity(B)
     if _PASSES * C >= B:
@@ -510,22 +515,24 @@ def cut_compacted(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
     def put(tree, idx, values):
         return jax.tree_util.tree_map(lambda a, v: a.at[idx].set(v, mode="drop"), tree, values)
 
-    def one_pass(c):
-        x, rec, todo = c
-        idx = jnp.nonzero(todo, size=C, fill_value=B)[0]  # B: an empty slot, dropped by the scatter
-        valid = idx < B
-        ui = u if u_axis is None else take(u, idx)
-        xs, rs = cut_at_events(problem_of, events, step, take(x, idx), t, h, ui, u_axis, take(rec, idx), valid)
-        return put(x, idx, xs), put(rec, idx, rs), todo.at[idx].set(False, mode="drop")
-
     def body(c, _):
-        return jax.lax.cond(jnp.any(c[2]), one_pass, lambda c: c, c), None
+        x, rec, todo = c
 
-    def compacted():
-        return jax.lax.scan(body, (x, rec, fire), None, length=_PASSES)[0][:2]
+        def one_pass(idx):
+            ui = u if u_axis is None else take(u, idx)
+            return cut_at_events(problem_of, events, step, take(x, idx), t, h, ui, u_axis, take(rec, idx), idx < B)
 
-    def dense():
-        return cut_at_events(problem_of, events, step, x, t, h, u, u_axis, rec, fire)
+        def skip(idx):
+            return take(x, idx), take(rec, idx)  # dropped by the scatter: every slot is empty
 
-    # a few passes of C (most steps: one); when more fire at once, the whole batch in one dense pass
-    return jax.lax.cond(jnp.sum(fire) <= _PASSES * C, compacted, dense)
+        idx = jnp.nonzero(todo, size=C, fill_value=B)[0]  # B: an empty slot, dropped by the scatter
+        xs, rs = jax.lax.cond(jnp.any(todo), one_pass, skip, idx)
+        return (put(x, idx, xs), put(rec, idx, rs), todo.at[idx].set(False, mode="drop")), None
+
+    x, rec, todo = jax.lax.scan(body, (x, rec, fire), None, length=_PASSES)[0]
+
+    def dense(c):
+        return cut_at_events(problem_of, events, step, c[0], t, h, u, u_axis, c[1], todo)
+
+    # more than _PASSES · C fired in this step: the rest on the whole batch, in one dense pass
+    return jax.lax.cond(jnp.any(todo), dense, lambda c: c, (x, rec))

@@ -69,6 +69,22 @@ def test_bouncing_ball_batch_each_at_its_own_closed_form():
     np.testing.assert_allclose(tr.q[i, s, 0], v1 * dt1 - 0.5 * G * dt1**2, atol=1e-11)
 
 
+def test_more_firing_in_one_step_than_the_passes_take():
+    # eighteen of twenty balls dropped alike hit the floor in the same step: two passes of 8 take sixteen, the
+    # dense pass the other two; each is at its closed form
+    z0 = np.concatenate([np.full(18, 1.0), [0.3, 2.0]])
+    v0 = np.zeros(20)
+    tr = drop(0.8, z0, v0, K=3, steps=150)
+    for i in range(20):
+        t, before, after = closed_form(z0[i], v0[i], 0.8, 8)
+        c = int(tr.events.count[i])  # every impact counted, the first three recorded
+        assert c == np.sum(t < 1.5) and c >= 1 and bool(tr.events.overflow[i]) == (c > 3)
+        k = min(c, 3)
+        np.testing.assert_allclose(tr.events.t[i, :k], t[:k], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.events.qdot[i, :k, 0], after[:k], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tr.q[:18], np.broadcast_to(tr.q[0], tr.q[:18].shape), rtol=0, atol=1e-12)
+
+
 @pytest.mark.slow  # forward and reverse mode through the events: 40–50 s of compilation at a load of 6
 def test_event_time_derivatives_are_the_closed_forms():
     # d t_k/d e = (2 v₁/g) Σ_{j<k} j e^{j−1};  d t₁/d z₀ = 1/√(2 g z₀) (v₀ = 0), through the implicit-function
