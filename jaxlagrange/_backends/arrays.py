@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 
 from .._calls import force
-from .._linalg import solve
 from . import dense
 
 if TYPE_CHECKING:
@@ -24,7 +23,7 @@ if TYPE_CHECKING:
 
 
 @dataclasses.dataclass(frozen=True)
-class Arrays:
+class Arrays(dense.Solves):
     """The array backend (module docstring)."""
 
     name: ClassVar[str] = "arrays"
@@ -42,17 +41,6 @@ class Arrays:
         dp = jax.jvp(lambda q_, t_: grad_v(q_, qdot, t_), (q, t), (qdot, jnp.ones_like(t)))[1]
         f = jax.grad(L, argnums=0)(q, qdot, t) - dp + force(problem, q, qdot, t)
         return M, f
-
-    def accelerations(self, problem: Problem, q, qdot, t):
-        M, f = self.el_terms(problem, q, qdot, t)
-        return solve(M, f, problem.solver)
-
-    def constrained_accelerations(self, problem: Problem, q, qdot, t):
-        M, f = self.el_terms(problem, q, qdot, t)
-        return dense.constrained_accelerations(M, f, problem, q, qdot, t)
-
-    def project_state(self, problem: Problem, q, qdot, t, iters: int):
-        return dense.project_state(self.mass(problem, q, qdot, t), problem, q, qdot, t, iters)
 
 
 ARRAYS = Arrays()

@@ -1,5 +1,6 @@
 """The constrained solve and the projection on dense ``(n, n)`` arrays, shared by the array backends
-(``arrays``, ``tree``): given ``M`` (and ``f``) from a backend, with ``A`` and ``b`` from ``_constraints``.
+(``arrays``, ``tree``): given ``M`` (and ``f``) from a backend, with ``A`` and ``b`` from ``_constraints``;
+``Solves``, the three methods of the interface that both backends build on their own ``mass`` and ``el_terms``.
 
 Sign as in the seed (``L̃ = L + λ^α C_α``): ``M q̈ = f + Aᵀλ`` and ``A q̈ + b = 0``, so with ``a₀ = M⁻¹ f`` and
 ``Y = M⁻¹ Aᵀ``, ``(A Y) λ = −(A a₀ + b)`` and ``q̈ = a₀ + Y λ``. The Schur complement ``A Y`` is solved like ``M``
@@ -43,3 +44,19 @@ def project_state(M, problem: Problem, q, qdot, t, iters: int):
             q = correct(q, J, c)
     A, d, _ = stacked_terms(problem, q, qdot, t)
     return q, correct(qdot, A, d)
+
+
+class Solves:
+    """``accelerations``, ``constrained_accelerations`` and ``project_state`` of a backend whose ``mass`` and
+    ``el_terms`` give dense arrays: ``q̈ = M⁻¹ f``, and the functions above."""
+
+    def accelerations(self, problem: Problem, q, qdot, t):
+        M, f = self.el_terms(problem, q, qdot, t)
+        return solve(M, f, problem.solver)
+
+    def constrained_accelerations(self, problem: Problem, q, qdot, t):
+        M, f = self.el_terms(problem, q, qdot, t)
+        return constrained_accelerations(M, f, problem, q, qdot, t)
+
+    def project_state(self, problem: Problem, q, qdot, t, iters: int):
+        return project_state(self.mass(problem, q, qdot, t), problem, q, qdot, t, iters)

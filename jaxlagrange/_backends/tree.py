@@ -20,7 +20,6 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
 
 from .._calls import force
-from .._linalg import solve
 from .._system import System
 from . import dense
 
@@ -45,7 +44,7 @@ def structured_dynamics(L) -> Callable | None:
 
 
 @dataclasses.dataclass(frozen=True)
-class Tree:
+class Tree(dense.Solves):
     """The backend of a Lagrangian's own terms; ``articulated``: its unconstrained ``q̈`` by its own forward
     dynamics (module docstring)."""
 
@@ -67,15 +66,7 @@ class Tree:
     def accelerations(self, problem: Problem, q, qdot, t):
         if self.articulated:
             return structured_dynamics(problem.lagrangian)(q, qdot, t, force(problem, q, qdot, t))
-        M, f = self.el_terms(problem, q, qdot, t)
-        return solve(M, f, problem.solver)
-
-    def constrained_accelerations(self, problem: Problem, q, qdot, t):
-        M, f = self.el_terms(problem, q, qdot, t)
-        return dense.constrained_accelerations(M, f, problem, q, qdot, t)
-
-    def project_state(self, problem: Problem, q, qdot, t, iters: int):
-        return dense.project_state(self.mass(problem, q, qdot, t), problem, q, qdot, t, iters)
+        return super().accelerations(problem, q, qdot, t)
 
 
 TREE = Tree()
