@@ -81,6 +81,14 @@ tree's ``M q̈ = f``                constant geometry folded at trace time) whil
                                   smallest trees only. The articulated-body threshold, chains of N joints at
                                   batch 1024 (load 2): CRBA + Cholesky against ABA 11.8 against 13.0 µs at N = 16,
                                   37 against 34 at N = 32, 335 against 114 at N = 64.
+RK4's stages                      traced once each (the stages of a small or fused ``q̈`` fuse into one program),
+(``Backend.stages_in_loop``)      except on a tree whose terms run loops over the links (``tree.LOOPS``,
+                                  ``tree.ARTICULATED``): there the four stages are one ``lax.scan`` body, a quarter
+                                  of the step's program. Measured side by side (``bench_multibody.py``, load
+                                  1.3-1.7): the UR5's 200-step ``simulate`` compiled 5.2 against 2.3 s (24.7 against
+                                  16.1 ms), its rollout gradient 42.9 against 15.3 s (82.9 against 65.0 ms); the
+                                  Solo 12's 11.7 against 6.2 s (50.6 against 67.4 ms) and 77.6 against 42.7 s (395
+                                  against 347 ms); the UR5 wrist's ``jl.fit`` Jacobian 16.5 against 6.5 s.
 ================================  ==================================================================================
 
 A ``Route`` is static (hashable): it keys the compile cache of ``simulate``'s jitted loop. So is a backend: the

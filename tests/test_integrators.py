@@ -136,3 +136,33 @@ def test_damped_oscillator_forces_converge_to_closed_form(method, order):
     slope = np.polyfit(np.log(dts), np.log(errs), 1)[0]
     assert abs(slope - order) < 0.3
     assert errs[-1] < (1e-7 if order == 4 else 1e-3)
+
+
+def test_rk4_stages_in_a_loop_are_the_unrolled_stages():
+    # RK4's four stages as one lax.scan body (the backend of a tree on the loops) evaluate the same sums in the same
+    # order as the stages traced one by one: x⁺ = x + dt/6 (k₁ + 2k₂ + 2k₃ + k₄), equal to rounding. The step of a
+    # driven pendulum (t enters q̈) on arrays and on the entry route's tuples of scalars, and a robot arm's step
+    # (the UR5, whose backend takes the loop) against its stages unrolled.
+    from jaxlagrange._integrators import rk4
+    from jaxlagrange._problem import make_problem
+
+    a = jl.accelerations(driven_pendulum)
+    q, v, t, dt = jnp.array([0.4]), jnp.array([-1.3]), 0.7, 0.05
+    for x in ((q, v), ((q[0],), (v[0],))):
+
+        def acc(q, v, t):
+            out = a(jnp.stack(q) if isinstance(q, tuple) else q, jnp.stack(v) if isinstance(v, tuple) else v, t)
+            return tuple(out) if isinstance(q, tuple) else out
+
+        looped = jax.jit(lambda q, v: rk4._looped(acc, q, v, t, dt))(*x)
+        unrolled = jax.jit(lambda q, v: rk4._unrolled(acc, q, v, t, dt))(*x)
+        np.testing.assert_allclose(np.ravel(looped), np.ravel(unrolled), rtol=1e-15, atol=1e-15)
+
+    arm = jl.multibody.from_urdf(jl.multibody.bundled_urdf("ur5"))
+    problem = make_problem(arm).routed(jnp.zeros(6), jnp.zeros(6), 0.0)
+    assert problem.backend.stages_in_loop
+    assert not make_problem(double_pendulum).routed(jnp.zeros(2), jnp.zeros(2), 0.0).backend.stages_in_loop
+    q0, v0 = jnp.array([0.3, -0.6, 1.2, -0.4, 1.0, 0.0]), jnp.array([0.5, -1.0, 0.2, 0.8, -0.3, 1.1])
+    step = jax.jit(lambda q, v: jl.RK4().step(problem, (q, v), 0.0, 1e-2)[0])
+    unrolled = jax.jit(lambda q, v: rk4._unrolled(jl.accelerations(arm), q, v, 0.0, 1e-2))
+    np.testing.assert_allclose(np.ravel(step(q0, v0)), np.ravel(unrolled(q0, v0)), rtol=1e-13, atol=1e-13)

@@ -28,6 +28,8 @@ class Arrays(dense.Solves):
 
     name: ClassVar[str] = "arrays"
     route: ClassVar[str] = "arrays"
+    # the stages fuse into one straight-line program (``_route``'s table)
+    stages_in_loop: ClassVar[bool] = False
 
     def mass(self, problem: Problem, q, qdot, t):
         grad_v = jax.grad(problem.lagrangian, argnums=1)

@@ -21,10 +21,13 @@ class Backend(Protocol):
     """How one representation evaluates ``M q̈ = f`` (seed notation, see the package docstring).
 
     ``name`` is the backend's own name; ``route`` the route table's column it serves (``"entries"`` or
-    ``"arrays"``: what ``Problem.route`` reports and what ``simulate``'s forced ``route`` names)."""
+    ``"arrays"``: what ``Problem.route`` reports and what ``simulate``'s forced ``route`` names);
+    ``stages_in_loop``: whether a multi-stage step (RK4) evaluates its stages as one loop body rather than tracing
+    ``q̈`` once per stage (``_route``'s table)."""
 
     name: str
     route: str
+    stages_in_loop: bool
 
     def mass(self, problem: Problem, q, qdot, t) -> jax.Array:
         """``M = ∂²L/∂q̇∂q̇``, ``(n, n)``."""

@@ -35,6 +35,8 @@ class Entries:
 
     name: ClassVar[str] = "entries"
     route: ClassVar[str] = "entries"
+    # the stages fuse into one straight-line program (``_route``'s table)
+    stages_in_loop: ClassVar[bool] = False
 
     def mass(self, problem: Problem, q, qdot, t):
         return _stack(el_entries(problem, q, qdot, t, mass_only=True)[0])

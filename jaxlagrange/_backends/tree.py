@@ -49,8 +49,16 @@ class Tree(dense.Solves):
     dynamics (module docstring)."""
 
     articulated: bool = False
+    #: the terms run loops over the links (``Model.evaluation == "loops"``), as the articulated-body ``q̈`` does
+    loops: bool = False
     # the route table's array column: the tree's terms take the place of autodiff there
     route: ClassVar[str] = "arrays"
+
+    @property
+    def stages_in_loop(self) -> bool:
+        """RK4's four stages as one loop body (``_route``'s table): a ``q̈`` that already runs loops over the links
+        gains nothing from being traced four times, and the step's program is a quarter the size."""
+        return self.articulated or self.loops
 
     @property
     def name(self) -> str:
@@ -70,12 +78,16 @@ class Tree(dense.Solves):
 
 
 TREE = Tree()
-ARTICULATED = Tree(articulated=True)
+LOOPS = Tree(loops=True)
+ARTICULATED = Tree(articulated=True, loops=True)
 
 
 def of(L, articulated: bool = True) -> Tree | None:
     """The tree backend for ``L`` if it carries its own terms (``ARTICULATED`` when it also carries its forward
-    dynamics and ``articulated`` is on), else ``None``."""
+    dynamics and ``articulated`` is on; ``LOOPS`` when its terms run loops over the links, ``L.evaluation``), else
+    ``None``."""
     if structured_terms(L) is None:
         return None
-    return ARTICULATED if articulated and structured_dynamics(L) is not None else TREE
+    if articulated and structured_dynamics(L) is not None:
+        return ARTICULATED
+    return LOOPS if _own(L, "evaluation") == "loops" else TREE

@@ -343,9 +343,15 @@ class Model:
         (the same terms): Newton–Euler unrolled on scalar entries (``_recursive``) for a small tree, the loops over
         the links (``_tree``) beyond, as ``_route.tree_backend`` decides; ``None`` for a tree neither covers,
         which autodiff handles. An ``extra`` term's share is added by autodiff."""
-        backend = _route.tree_backend(self.tree, unrolled=_recursive.supported(self.tree),
-                                      loops=_tree.supported(self.tree))  # fmt: skip
+        backend = self.evaluation
         return None if backend is None else functools.partial(self._terms, backend)
+
+    @property
+    def evaluation(self) -> str | None:
+        """How ``euler_lagrange_terms`` evaluates the tree: ``"unrolled"``, ``"loops"`` or ``None``
+        (``_route.tree_backend``)."""
+        return _route.tree_backend(self.tree, unrolled=_recursive.supported(self.tree),
+                                   loops=_tree.supported(self.tree))  # fmt: skip
 
     @property
     def forward_dynamics(self) -> Callable | None:
@@ -431,6 +437,10 @@ class Coupled:
     @property
     def gravity(self):
         return self.model.gravity
+
+    @property
+    def evaluation(self) -> str | None:
+        return self.model.evaluation
 
     @property
     def euler_lagrange_terms(self) -> Callable | None:
