@@ -329,22 +329,61 @@ def on_guard(g0):
     return jnp.abs(g0) <= 64 * jnp.finfo(g0.dtype).eps
 
 
-def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
-    """One trajectory: from ``x`` at ``tc`` with ``h`` of the step left, the step to the first event in it (its
-    reset applied and recorded in ``row``), or the rest of the step when none. ``last``: the event that put the
-    state where it is (``-1``: none). Returns ``(x, tc, h, done, last, row)``.
+class _Probe(NamedTuple):
+    """What one trajectory's rest of a step shows before any search: the step's end ``x1``, the guards at both ends
+    ``g0``, ``g1``, their rates ``slopes = G_j'(0)``, which guards ``fire`` in it, and which ``leak`` (back across
+    their guard after their own event without firing)."""
+
+    x1: Any
+    g0: Any
+    g1: Any
+    slopes: Any
+    fire: Any
+    leak: Any
+
+
+def _probe(problem, events, flow: Callable, x, tc, h, last) -> _Probe:
+    """One trajectory from ``x`` at ``tc`` with ``h`` of the step left (``last``: the event that put the state where
+    it is, ``-1``: none): the step to its end and whether a guard fires in it (``_next_event``'s first half).
 
     Right after an event ``j`` the state sits on its guard to rounding, ``G_j(0) ≈ 0`` of either sign, so the
     sign test cannot see a short hop that comes back within the step (a bouncing ball near the end of its Zeno
-    sequence). For that guard the search is on the deflated ``H(θ) = (G(θ) − G(0))/θ`` (``H(0) = G'(0)``), which
+    sequence). For that guard the test is on the deflated ``H(θ) = (G(θ) − G(0))/θ`` (``H(0) = G'(0)``), which
     has the return as its only root: it fires when ``H(0)`` leaves on the start side and ``H(1)`` is back across.
-    A return that does not fire so (a plastic impact, ``G'(0) = 0``, pushed back into the guard: sticking) is
+    A return that does not fire so (a plastic impact, ``G'(0) = 0``, pushed back into the guard: sticking) leaks,
     flagged as Zeno."""
+    x1 = flow(x, tc, h)
+    g0, g1 = guards(events, x, tc), guards(events, x1, tc + h)
+    # G_j'(0) = h (∇g_j · ẋ + ∂g_j/∂t), ẋ = (q̇, q̈): an RK4 step of length τ has the vector field as its rate at
+    # τ = 0, so one evaluation of q̈ stands in for a jvp through a whole step (a fifth of the search's program)
+    qddot = accelerations(problem, x[0], x[1], tc)[0]  # the integrator's own q̈
+    rate = (x[1], qddot, jnp.ones_like(tc))
+    slopes = h * jax.jvp(lambda q, v, t: guards(events, (q, v), t), (x[0], x[1], tc), rate)[1]
+    fires, leaks = [], []
+    for j, ev in enumerate(events):
+        after = last == j
+        back = g1[j] - g0[j]
+        fires.append(jnp.where(after, crossed(ev.direction, slopes[j], back), crossed(ev.direction, g0[j], g1[j])))
+        across = (back < 0) if ev.direction == -1 else (back > 0) if ev.direction == 1 else jnp.zeros((), bool)
+        leaks.append(after & ~fires[-1] & across)
+    return _Probe(x1, g0, g1, slopes, jnp.stack(fires), jnp.any(jnp.stack(leaks)))
+
+
+def _without_event(p: _Probe, x, tc, h, last, row):
+    """``_next_event``'s result where no guard fires: the rest of the step, ``p.x1``, and a leak flagged as Zeno."""
+    T, Q, Vp, Vm, W, count, zeno, stopped = row
+    return p.x1, tc + h, jnp.zeros_like(h), jnp.ones((), bool), last, (T, Q, Vp, Vm, W, count, zeno | p.leak, stopped)
+
+
+def _next_event(problem, events, flow: Callable, x, tc, h, last, row, p: _Probe):
+    """One trajectory: from ``x`` at ``tc`` with ``h`` of the step left and its probe ``p`` (``_probe``), the step
+    to the first event in it (its reset applied and recorded in ``row``), or the rest of the step when none.
+    Returns ``(x, tc, h, done, last, row)``. For the guard of the event just handled the search is on the deflated
+    ``H`` (``_probe``), whose only root is the return."""
     terminal = jnp.asarray([ev.terminal for ev in events])
     T, Q, Vp, Vm, W, count, zeno, stopped = row
     K = T.shape[0]
-    x1 = flow(x, tc, h)
-    g0, g1 = guards(events, x, tc), guards(events, x1, tc + h)
+    g0, g1 = p.g0, p.g1
 
     def G(theta, args, j):
         x, tc, h = args
@@ -358,28 +397,16 @@ def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
         safe = jnp.where(theta > 0, theta, 1.0)
         return jnp.where(after, jnp.where(theta > 0, (value - G0) / safe, slope), value)
 
-    # G_j'(0) = h (∇g_j · ẋ + ∂g_j/∂t), ẋ = (q̇, q̈): an RK4 step of length τ has the vector field as its rate at
-    # τ = 0, so one evaluation of q̈ stands in for a jvp through a whole step (a fifth of the search's program)
-    qddot = accelerations(problem, x[0], x[1], tc)[0]  # the integrator's own q̈
-    rate = (x[1], qddot, jnp.ones_like(tc))
-    slopes = h * jax.jvp(lambda q, v, t: guards(events, (q, v), t), (x[0], x[1], tc), rate)[1]
-    thetas, fires, leaks = [], [], []
-    for j, ev in enumerate(events):
+    thetas = []
+    for j in range(len(events)):
         after = last == j
-        slope = slopes[j]
-        back = g1[j] - g0[j]
-        fire = jnp.where(after, crossed(ev.direction, slope, back), crossed(ev.direction, g0[j], g1[j]))
-        lo, hi = jnp.where(after, slope, g0[j]), jnp.where(after, back, g1[j])
+        slope = p.slopes[j]
+        lo, hi = jnp.where(after, slope, g0[j]), jnp.where(after, g1[j] - g0[j], g1[j])
         theta = locate(functools.partial(F, j=j, after=after), (x, tc, h, g0[j], slope), lo, hi)
-        thetas.append(jnp.where(fire, theta, 2.0))
-        fires.append(fire)
-        # back across the guard after its own event without firing (a plastic impact pushed back into its guard:
-        # sticking, which events cannot model)
-        across = (back < 0) if ev.direction == -1 else (back > 0) if ev.direction == 1 else jnp.zeros((), bool)
-        leaks.append(after & ~fire & across)
-    thetas, fire = jnp.stack(thetas), jnp.stack(fires)
+        thetas.append(jnp.where(p.fire[j], theta, 2.0))
+    thetas = jnp.stack(thetas)
     j = jnp.argmin(thetas)
-    hit = jnp.any(fire)
+    hit = jnp.any(p.fire)
     tau = jnp.where(hit, thetas[j] * h, h)
     xe = flow(x, tc, tau)
     qe, ve = _vec(xe[0]), _vec(xe[1])
@@ -399,10 +426,10 @@ def _next_event(problem, events, flow: Callable, x, tc, h, last, row):
         put(Vm, ve),
         put(W, j.astype(W.dtype)),
         count + hit.astype(count.dtype),
-        zeno | (~hit & jnp.any(jnp.stack(leaks))),
+        zeno | (~hit & p.leak),
         stopped | (hit & terminal[j]),
     )
-    x_next = jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), (_like(qp, xe[0]), _like(vp, xe[1])), x1)
+    x_next = jax.tree_util.tree_map(lambda a, b: jnp.where(hit, a, b), (_like(qp, xe[0]), _like(vp, xe[1])), p.x1)
     done = ~hit | terminal[j]
     h_next = jnp.where(hit, h - tau, jnp.zeros_like(h))
     return x_next, jnp.where(hit, te, tc + h), h_next, done, jnp.where(hit, j, last).astype(last.dtype), row
@@ -420,16 +447,32 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
     B = fire.shape[0]
     carry = (x, jnp.full((B,), t), jnp.full((B,), h), ~fire, jnp.full((B,), -1, jnp.int32), rec)
 
-    def one(x, tc, h, done, last, row, ui):
+    def probe(x, tc, h, last, ui):
         prob = problem_of(ui)
         # on (n,) arrays whatever the carry's layout (one (B,) column per coordinate on the entry route)
+        return _probe(prob, events, functools.partial(step, prob), (_vec(x[0]), _vec(x[1])), tc, h, last)
+
+    def one(advance, x, tc, h, done, last, row, p, ui):
+        prob = problem_of(ui)
         xv = (_vec(x[0]), _vec(x[1]))
-        new = _next_event(prob, events, functools.partial(step, prob), xv, tc, h, last, row)
+        if advance is _next_event:
+            new = _next_event(prob, events, functools.partial(step, prob), xv, tc, h, last, row, p)
+        else:
+            new = _without_event(p, xv, tc, h, last, row)
         new = ((_like(new[0][0], x[0]), _like(new[0][1], x[1])), *new[1:])
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), (x, tc, h, done, last, row), new)
 
     def sweep(c):
-        return jax.vmap(one, in_axes=(0, 0, 0, 0, 0, 0, u_axis))(*c, u)
+        x, tc, h, done, last, row = c
+        p = jax.vmap(probe, in_axes=(0, 0, 0, 0, u_axis))(x, tc, h, last, u)
+
+        def advance(fn):
+            return lambda: jax.vmap(functools.partial(one, fn), in_axes=(0, 0, 0, 0, 0, 0, 0, u_axis))(*c, p, u)
+
+        # the search (the locator's Newton steps, the impact) only in a pass where some trajectory fires: the
+        # pass after an event, which integrates the rest of the step, mostly finds none
+        fires = jnp.any(p.fire, axis=-1) & ~done
+        return jax.lax.cond(jnp.any(fires), advance(_next_event), advance(_without_event))
 
     def body(c, _):
         return jax.lax.cond(jnp.any(~c[3]), sweep, lambda c: c, c), None
