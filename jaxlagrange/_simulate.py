@@ -300,7 +300,10 @@ def _cut_at_events(integrator, problem: Problem, events, s, s_new, good, t, t0, 
 
     def handle():
         def step_of(prob, x, t, h):
-            return integrator.step(prob, x, t, h)[0]
+            # the search's steps with their stages in a loop: a quarter of the program, which the locator traces
+            # about ten times (compass gait, one trajectory, the CLI's run: 18.3 -> 8.6 s; the elbow stop at
+            # 4096 x 1000: first call 21-31 -> 17-19 s, the run the same, 0.60-0.65 s, load 1.3-1.6)
+            return integrator.step(prob, x, t, h, stages_in_loop=True)[0]
 
         x_ev, rec_ev = _events.cut_compacted(
             lambda ui: arrays if ui is None else with_input(arrays, ui),

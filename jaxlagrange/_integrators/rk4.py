@@ -32,13 +32,16 @@ class RK4(AbstractIntegrator):
     def init(self, problem, q, qdot, t):
         return (q, qdot)
 
-    def step(self, problem, state, t, dt):
+    def step(self, problem, state, t, dt, *, stages_in_loop: bool | None = None):
         """``x⁺ = x + dt/6 (k₁ + 2k₂ + 2k₃ + k₄)`` with ``kᵢ = (q̇, q̈)`` at ``x + cᵢ kᵢ₋₁``, ``c = (0, dt/2, dt/2,
         dt)``; the stages traced once each, or as one loop body where the backend says so (``stages_in_loop``: a
         tree whose ``q̈`` runs loops over its links, where a quarter of the program compiles in about half the
-        time, ``_route``'s table). Both evaluate the same sums in the same order."""
+        time, ``_route``'s table) or the caller asks (the event search). Both
+        evaluate the same sums in the same order."""
         q, v = state
-        in_loop = problem.backend is not None and problem.backend.stages_in_loop
+        in_loop = stages_in_loop
+        if in_loop is None:
+            in_loop = problem.backend is not None and problem.backend.stages_in_loop
         q, v = (_looped if in_loop else _unrolled)(lambda q, v, t: solve(problem, q, v, t)[0], q, v, t, dt)
         if problem.constrained and self.project_iters > 0:
             q, v = project_state(problem, q, v, t + dt, self.project_iters)
