@@ -147,8 +147,7 @@ def accelerations(robot, sharded):
 def bench(name, rng):
     robot, model, build = load(name)
     floating = "root_joint.qw" in robot.coords or any(c.endswith(".qw") for c in robot.coords)
-    backend = robot.model.euler_lagrange_terms
-    backend = "autodiff" if backend is None else backend.args[0]
+    backend = robot.model.evaluation or "autodiff"
     row = {"robot": name, "n": robot.n, "links": len(robot.tree.links), "backend": backend, "build": build}
     d = np.asarray(robot.damping)
     for B in (1, 64, 4096):

@@ -369,7 +369,7 @@ def _probe(problem, events, flow: Callable, x, tc, h, last) -> _Probe:
     return _Probe(x1, g0, g1, slopes, jnp.stack(fires), jnp.any(jnp.stack(leaks)))
 
 
-def _without_event(p: _Probe, x, tc, h, last, row):
+def _without_event(p: _Probe, tc, h, last, row):
     """``_next_event``'s result where no guard fires: the rest of the step, ``p.x1``, and a leak flagged as Zeno."""
     T, Q, Vp, Vm, W, count, zeno, stopped = row
     return p.x1, tc + h, jnp.zeros_like(h), jnp.ones((), bool), last, (T, Q, Vp, Vm, W, count, zeno | p.leak, stopped)
@@ -452,13 +452,13 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
         # on (n,) arrays whatever the carry's layout (one (B,) column per coordinate on the entry route)
         return _probe(prob, events, functools.partial(step, prob), (_vec(x[0]), _vec(x[1])), tc, h, last)
 
-    def one(advance, x, tc, h, done, last, row, p, ui):
-        prob = problem_of(ui)
-        xv = (_vec(x[0]), _vec(x[1]))
-        if advance is _next_event:
+    def one(search, x, tc, h, done, last, row, p, ui):
+        if search:
+            prob = problem_of(ui)
+            xv = (_vec(x[0]), _vec(x[1]))
             new = _next_event(prob, events, functools.partial(step, prob), xv, tc, h, last, row, p)
         else:
-            new = _without_event(p, xv, tc, h, last, row)
+            new = _without_event(p, tc, h, last, row)
         new = ((_like(new[0][0], x[0]), _like(new[0][1], x[1])), *new[1:])
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), (x, tc, h, done, last, row), new)
 
@@ -466,13 +466,13 @@ def cut_at_events(problem_of: Callable, events, step: Callable, x, t, h, u, u_ax
         x, tc, h, done, last, row = c
         p = jax.vmap(probe, in_axes=(0, 0, 0, 0, u_axis))(x, tc, h, last, u)
 
-        def advance(fn):
-            return lambda: jax.vmap(functools.partial(one, fn), in_axes=(0, 0, 0, 0, 0, 0, 0, u_axis))(*c, p, u)
+        def advance(search):
+            return lambda: jax.vmap(functools.partial(one, search), in_axes=(0, 0, 0, 0, 0, 0, 0, u_axis))(*c, p, u)
 
         # the search (the locator's Newton steps, the impact) only in a pass where some trajectory fires: the
         # pass after an event, which integrates the rest of the step, mostly finds none
         fires = jnp.any(p.fire, axis=-1) & ~done
-        return jax.lax.cond(jnp.any(fires), advance(_next_event), advance(_without_event))
+        return jax.lax.cond(jnp.any(fires), advance(True), advance(False))
 
     def body(c, _):
         return jax.lax.cond(jnp.any(~c[3]), sweep, lambda c: c, c), None

@@ -49,16 +49,12 @@ class Tree(dense.Solves):
     dynamics (module docstring)."""
 
     articulated: bool = False
-    #: the terms run loops over the links (``Model.evaluation == "loops"``), as the articulated-body ``q̈`` does
-    loops: bool = False
+    #: RK4's four stages as one loop body (``_route``'s table): set where the terms run loops over the links
+    #: (``Model.evaluation == "loops"``, and the articulated-body ``q̈``), which gain nothing from being traced four
+    #: times; the step's program is then a quarter the size
+    stages_in_loop: bool = False
     # the route table's array column: the tree's terms take the place of autodiff there
     route: ClassVar[str] = "arrays"
-
-    @property
-    def stages_in_loop(self) -> bool:
-        """RK4's four stages as one loop body (``_route``'s table): a ``q̈`` that already runs loops over the links
-        gains nothing from being traced four times, and the step's program is a quarter the size."""
-        return self.articulated or self.loops
 
     @property
     def name(self) -> str:
@@ -78,8 +74,8 @@ class Tree(dense.Solves):
 
 
 TREE = Tree()
-LOOPS = Tree(loops=True)
-ARTICULATED = Tree(articulated=True, loops=True)
+LOOPS = Tree(stages_in_loop=True)
+ARTICULATED = Tree(articulated=True, stages_in_loop=True)
 
 
 def of(L, articulated: bool = True) -> Tree | None:

@@ -36,8 +36,8 @@ class RK4(AbstractIntegrator):
         """``x⁺ = x + dt/6 (k₁ + 2k₂ + 2k₃ + k₄)`` with ``kᵢ = (q̇, q̈)`` at ``x + cᵢ kᵢ₋₁``, ``c = (0, dt/2, dt/2,
         dt)``; the stages traced once each, or as one loop body where the backend says so (``stages_in_loop``: a
         tree whose ``q̈`` runs loops over its links, where a quarter of the program compiles in about half the
-        time, ``_route``'s table) or the caller asks (the event search). Both
-        evaluate the same sums in the same order."""
+        time, ``_route``'s table) or the caller asks (the event search). Both evaluate the same sums in the same
+        order."""
         q, v = state
         in_loop = stages_in_loop
         if in_loop is None:
@@ -74,9 +74,9 @@ def _looped(a, q, v, t, dt):
     """The same sums as ``_unrolled`` (the same operations in the same order: ``((k₁ + 2k₂) + 2k₃) + k₄``), with the
     four stages one ``lax.scan`` body over ``(cᵢ, bᵢ)``, ``b = (1, 2, 2, 1)``: ``a`` is traced once."""
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(q))
-    dt = jnp.asarray(dt, dtype)
     h2 = 0.5 * dt
-    c = jnp.stack([jnp.zeros_like(dt), h2, h2, dt])
+    # each cᵢ rounded to the state's dtype once, as the unrolled step's Python or traced scalars are where they meet it
+    c = jnp.stack([jnp.zeros_like(h2), h2, h2, dt]).astype(dtype)
     b = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype)
 
     def stage(carry, cb):
