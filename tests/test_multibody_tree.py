@@ -91,6 +91,51 @@ def test_articulated_body_algorithm_solves_the_euler_lagrange_equations(trees):
         np.testing.assert_allclose(M @ a, f + tau, rtol=0, atol=tol * np.abs(f + tau).max(), err_msg=name)
 
 
+@pytest.mark.slow
+def test_unit_quaternions_in_closed_form_are_the_dense_solves(trees):
+    # A free base's only constraint, |quat|² = 1, is solved in closed form by the tree backend (_backends/tree:
+    # quat is an eigenvector of M, so M⁻¹Aᵀ and the Schur complement are known): its (q̈, λ) and its projection
+    # equal the dense solves of the multiplier equations (M q̈ = f + Aᵀλ, A q̈ + b = 0) and of the mass-weighted
+    # projection, with M and f of CRBA and RNEA (checked against autodiff of L above), off the unit sphere and with
+    # the URDF's damping; both tree backends a free base takes (loops, articulated); a closed loop keeps the dense
+    # solve.
+    from jaxlagrange._backends import dense
+    from jaxlagrange._backends import tree as tree_backend
+    from jaxlagrange._calls import force
+    from jaxlagrange._problem import make_problem
+
+    rng = np.random.default_rng(16)
+    robots = {"floating random": trees["floating random"]}
+    robots["chain of 32, free base"] = mb.from_urdf(chain_urdf(32), floating_base=True).with_damping(0.3)
+    seen = set()
+    for name, robot in robots.items():
+        problem = make_problem(robot)
+        q = rng.normal(size=robot.n)
+        q = jnp.asarray(q).at[3:7].set(1.2 * q[3:7] / np.linalg.norm(q[3:7]))  # |quat| ≠ 1
+        v = jnp.asarray(rng.normal(size=robot.n))
+        problem = problem.routed(q, v, 0.0)
+        assert tree_backend._quaternion_weights(problem) is not None, name
+        seen.add(problem.backend.name + ("/" + robot.model.evaluation))
+        theta = _theta(robot)
+        M, f = jax.jit(functools.partial(_tree.euler_lagrange_terms, robot.tree, theta, robot.model.gravity))(q, v)
+        f = f + force(problem, q, v, 0.0)
+        t = jnp.asarray(0.0, q.dtype)
+        a1, lam1 = jax.jit(problem.backend.constrained_accelerations)(problem, q, v, t)
+        a2, lam2 = jax.jit(dense.constrained_accelerations)(M, f, problem, q, v, t)
+        np.testing.assert_allclose(a1, a2, rtol=0, atol=1e-10 * np.abs(a2).max(), err_msg=name)
+        # λ is zero in exact arithmetic (the regularizing term's own Euler–Lagrange term is the constraint's second
+        # derivative, _model): both are rounding, on the scale of the forces
+        np.testing.assert_allclose(lam1, lam2, rtol=0, atol=1e-12 * np.abs(f).max(), err_msg=name)
+        p1, w1 = jax.jit(problem.backend.project_state, static_argnums=4)(problem, q, v, t, 4)
+        p2, w2 = jax.jit(dense.project_state, static_argnums=5)(M, problem, q, v, t, 4)
+        np.testing.assert_allclose(p1, p2, rtol=0, atol=1e-10, err_msg=name)  # the dense solve: M conditioned ~1e5
+        np.testing.assert_allclose(w1, w2, rtol=0, atol=1e-10 * np.abs(w2).max(), err_msg=name)
+        assert abs(float(jnp.dot(p1[3:7], p1[3:7])) - 1.0) < 1e-12 and abs(float(jnp.dot(p1[3:7], w1[3:7]))) < 1e-12
+    assert seen == {"tree/loops", "articulated/loops"}, seen  # a free base is never unrolled (_recursive)
+    looped = mb.close_loop(trees["floating random"], "b0", "b1")
+    assert tree_backend._quaternion_weights(make_problem(looped).routed(q[: looped.n], v[: looped.n], 0.0)) is None
+
+
 def test_the_compiled_program_does_not_grow_with_the_number_of_links():
     # The loops' program is the same for 8 links and for 64: the same equations, on longer arrays.
     sizes = []

@@ -10,7 +10,19 @@ integrator and the energy differentiate). A large tree also carries ``forward_dy
 formed): with it the unconstrained ``q̈`` takes that algorithm (``articulated``). A ``jl.System`` is looked
 through to its ``lagrangian``.
 
-Constrained motion and the projection use the terms with the dense solves (``dense``).
+Constrained motion and the projection use the terms with the dense solves (``dense``), except where the only
+constraints are a tree's own unit quaternions, ``C_j = |quat_j|² − 1`` (a floating base), and ``L`` is the tree's
+alone (``Model.quaternion_weights``). There ``quat_j`` is an eigenvector of ``M`` (eigenvalue ``k_j |quat_j|²``),
+so with ``A_j = 2 quat_jᵀ`` and ``b_j = 2 |quaṫ_j|²`` the dense formulas close: ``M⁻¹Aᵀ`` is ``A`` scaled, the
+Schur complement ``A M⁻¹ Aᵀ`` is ``diag(4/k_j)``, and
+
+    q̈ = a₀ − Σ_j quat_j (quat_j·a₀ + |quaṫ_j|²) / |quat_j|²,    λ_j = −(k_j/2) (quat_j·a₀ + |quaṫ_j|²),
+
+with ``a₀ = M⁻¹ f`` the unconstrained accelerations (the articulated-body algorithm where the tree has it): one
+solve instead of three, and the constraints move only each quaternion's radial component. The projection's Newton
+step becomes ``quat ← quat − quat (|quat|² − 1) / (2|quat|²)`` and its velocity step ``quaṫ ← quaṫ − quat
+(quat·quaṫ)/|quat|²``, with no ``M`` at all (the same steps as the dense ones: ``M`` enters them only through
+``M⁻¹Jᵀ``, which is radial). ``tests/test_multibody_tree.py`` checks both against the dense solves.
 """
 
 from __future__ import annotations
@@ -18,6 +30,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
+
+import jax.numpy as jnp
 
 from .._calls import force
 from .._system import System
@@ -71,6 +85,38 @@ class Tree(dense.Solves):
         if self.articulated:
             return structured_dynamics(problem.lagrangian)(q, qdot, t, force(problem, q, qdot, t))
         return super().accelerations(problem, q, qdot, t)
+
+    def constrained_accelerations(self, problem: Problem, q, qdot, t):
+        weights = _quaternion_weights(problem)
+        if weights is None:
+            return super().constrained_accelerations(problem, q, qdot, t)
+        a = self.accelerations(problem, q, qdot, t)
+        lam = []
+        for k, w in zip(problem.constraints.unit_quaternions, weights):  # module docstring
+            quat, rate = q[k : k + 4], qdot[k : k + 4]
+            s = jnp.dot(quat, a[k : k + 4]) + jnp.dot(rate, rate)
+            a = a.at[k : k + 4].add(-(s / jnp.dot(quat, quat)) * quat)
+            lam.append(-0.5 * jnp.asarray(w, q.dtype) * s)
+        return a, jnp.stack(lam)
+
+    def project_state(self, problem: Problem, q, qdot, t, iters: int):
+        if _quaternion_weights(problem) is None:
+            return super().project_state(problem, q, qdot, t, iters)
+        for k in problem.constraints.unit_quaternions:  # module docstring
+            for _ in range(iters):
+                quat = q[k : k + 4]
+                q = q.at[k : k + 4].add(-(0.5 * (jnp.dot(quat, quat) - 1.0) / jnp.dot(quat, quat)) * quat)
+            quat = q[k : k + 4]
+            qdot = qdot.at[k : k + 4].add(-(jnp.dot(quat, qdot[k : k + 4]) / jnp.dot(quat, quat)) * quat)
+        return q, qdot
+
+
+def _quaternion_weights(problem: Problem) -> tuple | None:
+    """The regularizing weights ``k_j`` where the closed forms of the module docstring hold, else ``None``."""
+    if problem.velocity_constraints is not None:
+        return None
+    weights = _own(problem.lagrangian, "quaternion_weights")
+    return None if weights is None else weights(problem.constraints)
 
 
 TREE = Tree()

@@ -364,6 +364,22 @@ class Model:
             return None
         return self._articulated
 
+    def quaternion_weights(self, constraints) -> tuple | None:
+        """``k_j = (4/3) tr I`` of each free joint's regularizing term ``½ k_j (quat_j·quaṫ_j)²`` (module docstring),
+        when ``constraints`` are this tree's unit quaternions and nothing else (``TreeConstraints.unit_quaternions``)
+        and ``L`` has no ``extra`` term; else ``None``. Then ``quat_j`` (zero elsewhere) is an eigenvector of ``M``
+        with eigenvalue ``k_j |quat_j|²``: a quaternion's radial rate moves no link (``S quat = 0``, since
+        ``E(quat) quat = 0``), so only the regularizing term sees it. The tree backend solves the constraints in
+        closed form with it (``_backends.tree``)."""
+        starts = getattr(constraints, "unit_quaternions", None)
+        if not starts or self.extra is not None or constraints.tree != self.tree:
+            return None
+        links = [i for i, kind in enumerate(self.tree.kinds) if kind == "free"]
+        if any(i not in self.tree.bodies for i in links):
+            return None  # a massless free link: M is singular, which the general solve reports
+        theta = [self.inertials[self.tree.links[i]] for i in links]
+        return tuple((4.0 / 3.0) * (th[4] + th[6] + th[9]) for th in theta)
+
     def _articulated(self, q, qdot, t, Q):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
         return _tree.forward_dynamics(self.tree, theta, self.gravity, q, qdot, Q)
@@ -515,6 +531,12 @@ class TreeConstraints:
     tree: Tree = dataclasses.field(metadata={"static": True})
     loops: tuple = ()
     coupling: Coupling | None = dataclasses.field(default=None, metadata={"static": True})
+
+    @property
+    def unit_quaternions(self) -> tuple:
+        """The first coordinate of each quaternion when the constraints are the unit quaternions alone (no loop, no
+        coupling), else ``()``."""
+        return () if self.loops or self.coupling is not None else self.tree.quaternions()
 
     def __call__(self, q, t):
         q = q if self.coupling is None else self.coupling.full(q)
