@@ -80,7 +80,12 @@ tree's ``M q̈ = f``                constant geometry folded at trace time) whil
                                   in 9–13 s on the loops (minutes unrolled). So the unrolled route is kept for the
                                   smallest trees only. The articulated-body threshold, chains of N joints at
                                   batch 1024 (load 2): CRBA + Cholesky against ABA 11.8 against 13.0 µs at N = 16,
-                                  37 against 34 at N = 32, 335 against 114 at N = 64.
+                                  37 against 34 at N = 32, 335 against 114 at N = 64. A free base pays off
+                                  sooner (``_ARTICULATED_MIN_N_FREE``): forming ``M`` adds its 7 × 7 block to the
+                                  solve, and its unit quaternion is solved in closed form after either
+                                  (``_backends/tree``); the Solo 12 (n = 19) at batch 4096, two devices, side by
+                                  side (load 0.9-1.4): 6.75-6.91 against 8.62-8.66 µs per state, against 5.25
+                                  against 6.37 µs the other way round for the fixed-base chain of 16.
 RK4's stages                      traced once each (the stages of a small or fused ``q̈`` fuse into one program),
 (``Backend.stages_in_loop``)      except on a tree whose terms run loops over the links (``tree.LOOPS``,
                                   ``tree.ARTICULATED``): there the four stages are one ``lax.scan`` body, a quarter
@@ -129,6 +134,8 @@ _UNROLLED_BUDGET = 16
 # Unconstrained motion of a tree with at least this many coordinates (a free base included) takes the articulated-body
 # algorithm (O(N) per state) instead of forming M and solving (O(N³)).
 _ARTICULATED_MIN_N = 32
+# ... or this many with a free base (the table)
+_ARTICULATED_MIN_N_FREE = 16
 # ... and only for at least this many trajectories per device: ABA's two scans per state pay at a batch, not alone
 # (the Talos, one device, load 8: 1314 against 416–690 µs at one state, 103 against 300–375 at 64, 267 against 606
 # at 4096; the crossover between 1 and 64 not measured closer).
@@ -285,7 +292,8 @@ def tree_backend(tree, *, unrolled: bool, loops: bool, forward: bool = False) ->
     or ``None`` (neither covers the tree: autodiff of ``L``). ``unrolled``/``loops``: whether each covers it.
     ``forward``: asked for unconstrained ``q̈`` alone, where ``"articulated"`` (the articulated-body algorithm on
     the loops) may be the answer."""
-    if forward and loops and tree.n >= _ARTICULATED_MIN_N:
+    smallest = _ARTICULATED_MIN_N_FREE if "free" in tree.kinds else _ARTICULATED_MIN_N
+    if forward and loops and tree.n >= smallest:
         return "articulated"
     if unrolled and tree.n * len(tree.links) <= _UNROLLED_BUDGET:
         return "unrolled"
