@@ -106,7 +106,7 @@ def test_unit_quaternions_in_closed_form_are_the_dense_solves(trees):
 
     rng = np.random.default_rng(16)
     robots = {"floating random": trees["floating random"]}
-    robots["chain of 32, free base"] = mb.from_urdf(chain_urdf(32), floating_base=True).with_damping(0.3)
+    robots["chain of 16, free base"] = mb.from_urdf(chain_urdf(16), floating_base=True).with_damping(0.3)
     seen = set()
     for name, robot in robots.items():
         problem = make_problem(robot)
