@@ -372,13 +372,10 @@ class Model:
         ``E(quat) quat = 0``), so only the regularizing term sees it. The tree backend solves the constraints in
         closed form with it (``_backends.tree``)."""
         starts = getattr(constraints, "unit_quaternions", None)
-        if not starts or self.extra is not None or constraints.tree != self.tree:
-            return None
-        links = [i for i, kind in enumerate(self.tree.kinds) if kind == "free"]
-        if any(i not in self.tree.bodies for i in links):
-            return None  # a massless free link: M is singular, which the general solve reports
-        theta = [self.inertials[self.tree.links[i]] for i in links]
-        return tuple((4.0 / 3.0) * (th[4] + th[6] + th[9]) for th in theta)
+        if not starts or self.extra is not None or constraints.tree != self.tree or not _tree.supported(self.tree):
+            return None  # the tree backend's terms serve one free joint, at the root (_tree.supported)
+        theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
+        return (_tree._regularizer(_tree.layout(self.tree), theta, self.tree),)  # the k of the loops' own M
 
     def _articulated(self, q, qdot, t, Q):
         theta = tuple(self.inertials[self.tree.links[i]] for i in self.tree.bodies)
